@@ -75,17 +75,13 @@ class ViewCheck:
 # detection
 # ---------------------------------------------------------------------------------------
 def detect_board(img: np.ndarray, board: Board, *, camera: str, view: str) -> Detection:
-    """Board detection in one image (tofcal.detect.checkerboard / tofcal.detect.holes)."""
-    if board.kind == "holes":
-        from ..detect import holes
-
-        fn = {"rgb": "detect_holes_rgb", "ir": "detect_holes_ir", "depth": "detect_holes_depth"}[camera]
-        return getattr(holes, fn)(img, board, view=view)
-    if camera == "depth":
+    """Board detection in one image: the detection stage's dispatch
+    (:func:`tofcal.detect.stage.detect_array`) with its default options."""
+    if board.kind == "checkerboard" and camera == "depth":
         return Detection(view, camera, False, image_size_of(img), error="checkerboards are not seen in depth")
-    from ..detect.checkerboard import detect_checkerboard
+    from ..detect.stage import detect_array
 
-    return detect_checkerboard(img, board, camera=camera, view=view)
+    return detect_array(img, camera, board, view=view)
 
 
 # ---------------------------------------------------------------------------------------

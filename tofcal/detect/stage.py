@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+import numpy as np
+
 from . import Detection
 from ..board import Board
 from ..errors import InputError
@@ -118,6 +120,32 @@ def _holes_detector(camera: str):
     return fn
 
 
+def detect_array(data: np.ndarray, camera: str, board: Board, *, view: str = "",
+                 options: dict[str, Any] | None = None, amplitude: np.ndarray | None = None,
+                 image_path: str = "") -> Detection:
+    """The board in one decoded image: the checkerboard or hole-board detector the board
+    kind and camera call for (what the stage runs per file; capture-check reuses it).
+
+    data : an image (rgb / ir) or a depth map in mm (depth, hole boards only).
+    options : the stage options (upsample, fast_large, refine; see :func:`detect_set`).
+    amplitude : for depth holes, the IR amplitude of the same view (same shape) or None.
+    Raises InputError for a camera the board cannot be seen in (a checkerboard in depth).
+    """
+    options = options or {}
+    if board.kind == "checkerboard":
+        if camera == "depth":
+            raise InputError(f"{image_path or 'depth'}: a checkerboard cannot be detected in depth")
+        from .checkerboard import detect_checkerboard
+
+        return detect_checkerboard(
+            data, board, camera=camera, view=view, upsample=options.get("upsample"),
+            fast_large=options.get("fast_large"), refine=options.get("refine", "saddle"),
+            image_path=image_path)
+    if camera == "depth":
+        return _holes_detector("depth")(data, board, view=view, amplitude=amplitude)
+    return _holes_detector(camera)(data, board, view=view)
+
+
 def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict[str, Any],
                amplitude_path: str | None = None) -> dict[str, Any]:
     """Detect the board in one file; returns Detection.to_dict(). Never raises: any failure
@@ -146,20 +174,13 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
                         amp = None
                 except InputError:
                     amp = None  # the IR file's own task reports it
-            det = _holes_detector("depth")(data, board, view=view, amplitude=amp)
+            det = detect_array(data, "depth", board, view=view, options=options, amplitude=amp,
+                               image_path=path)
             if amp is not None:
                 det.quality["amplitude_sha256"] = amp_sha
         else:
             img = read_image(path)
-            if board.kind == "checkerboard":
-                from .checkerboard import detect_checkerboard
-
-                det = detect_checkerboard(
-                    img, board, camera=camera, view=view, upsample=options.get("upsample"),
-                    fast_large=options.get("fast_large"), refine=options.get("refine", "saddle"),
-                    image_path=path)
-            else:
-                det = _holes_detector(camera)(img, board, view=view)
+            det = detect_array(img, camera, board, view=view, options=options, image_path=path)
             if det.image_size == (0, 0):
                 det.image_size = image_size_of(img)
         det.image_path, det.view, det.camera = path, view, camera
