@@ -68,3 +68,35 @@ def test_bad_input_file_is_one_line(tmp_path, run_cli):
     (tmp_path / "bad.yaml").write_text("hello: world\n")
     code, _, err = run_cli("export", tmp_path / "bad.yaml", "--format", "json", "-o", tmp_path / "o.json")
     assert code == 1 and "bad.yaml: unknown layout" in err and len(err.strip().splitlines()) == 1
+
+
+def test_failed_export_removes_the_files_it_created(tmp_path, monkeypatch):
+    """A later file failing (disk full, say) leaves no partial export behind; a file that
+    was there before stays as it was."""
+    import tofcal.formats.results as res
+    from tofcal.formats import export
+
+    calib = load_any(_calib(tmp_path))
+    calib.pop("source_format", None)
+    calib.pop("source", None)
+    keep = tmp_path / "o_notes.txt"
+    keep.write_text("mine")
+    real = res.write_text_atomic
+    calls = []
+
+    def fail_second(path, text, **kw):
+        calls.append(Path(path).name)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real(path, text, **kw)
+
+    monkeypatch.setattr(res, "write_text_atomic", fail_second)
+    try:
+        export(calib, "ros", tmp_path / "o.yaml")
+    except OSError:
+        pass
+    else:
+        raise AssertionError("the export should have failed")
+    assert len(calls) == 2
+    assert sorted(p.name for p in tmp_path.glob("o*")) == ["o_notes.txt"]
+    assert keep.read_text() == "mine"

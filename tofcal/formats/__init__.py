@@ -330,6 +330,21 @@ def export(results: dict[str, Any], fmt: str, out_path: str | os.PathLike, *, ca
         raise InputError(f"unknown camera {camera!r}; known: rgb, tof, both")
     validate(results, "results")
     out_path = Path(out_path)
+    parent = out_path.parent if str(out_path.parent) else Path(".")
+    before = set(parent.glob(out_path.stem + "*")) if parent.is_dir() else set()
+    try:
+        return _export(results, fmt, out_path, camera=camera, rectify=rectify, force=force)
+    except BaseException:
+        # a later file failed: remove the files this call created, so that no partial
+        # export is left looking complete (replaced files, with --force, stay replaced)
+        for p in set(parent.glob(out_path.stem + "*")) - before if parent.is_dir() else ():
+            if p.is_file():
+                p.unlink(missing_ok=True)
+        raise
+
+
+def _export(results: dict[str, Any], fmt: str, out_path: Path, *, camera: str, rectify: bool,
+            force: bool) -> list[Path]:
     if fmt == "json":
         from .results import write_results
 
