@@ -105,6 +105,63 @@ def test_parallel_equals_serial(capture):
         np.testing.assert_allclose(a.points_px, b.points_px, atol=1e-9)
 
 
+class _FakePool:
+    """Stands in for ProcessPoolExecutor: runs tasks inline; ``mode`` "broken" breaks the
+    pool at the second submit, "fails" makes every worker task raise."""
+
+    mode = "broken"
+
+    def __init__(self, *a, **kw):
+        self.n = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        self.n += 1
+        if self.mode == "broken" and self.n >= 2:
+            raise BrokenProcessPool("a worker died")
+        f = Future()
+        if self.mode == "fails":
+            f.set_exception(RuntimeError("boom"))
+        else:
+            f.set_result(fn(*args))
+        return f
+
+
+@pytest.mark.parametrize("mode", ["broken", "fails"])
+def test_parallel_survives_a_broken_or_failing_pool(capture, monkeypatch, mode):
+    """Workers that cannot start: this process detects the rest, same result as serial.
+    A task that raises in a worker: that view only is undetected, naming the file."""
+    import concurrent.futures
+
+    cs = load_capture_set(capture)
+    cs.views[:] = cs.views[:3]
+    serial = detect_set(cs, BOARD, jobs=1, progress=False)
+    monkeypatch.setattr(_FakePool, "mode", mode)
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _FakePool)
+    par = detect_set(cs, BOARD, jobs=2, progress=False)
+    assert [(d.view, d.camera) for d in par.detections] == [(d.view, d.camera) for d in serial.detections]
+    failed = [d for d in par.detections if d.error and "detection worker failed" in d.error]
+    if mode == "broken":
+        assert not failed
+        for a, b in zip(serial.detections, par.detections):
+            assert a.found == b.found
+            np.testing.assert_allclose(a.points_px, b.points_px, atol=1e-9)
+    else:  # the first tasks went to the "workers", the rest ran here
+        assert failed and all(d.image_path in d.error and "RuntimeError: boom" in d.error for d in failed)
+        assert len(failed) < len(par.detections)
+        failed_ids = {id(d) for d in failed}
+        here = [(a, b) for a, b in zip(serial.detections, par.detections) if id(b) not in failed_ids]
+        assert all(a.found == b.found for a, b in here)
+
+
 def test_hole_board_views_get_depth_entries(capture):
     cs = load_capture_set(capture)
     cs.views[:] = cs.views[:1]

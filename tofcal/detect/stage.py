@@ -281,43 +281,19 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
     bar = _progress(progress)
     with bar:
         tid = bar.add_task("detecting", total=len(todo))
+
+        def run_here(task: tuple[str, str, str]) -> None:
+            path, cam, view = task
+            results[(view, cam)] = Detection.from_dict(
+                detect_one(path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None))
+            bar.advance(tid)
+
         if n_jobs == 1 or len(todo) <= 1:
-            for path, cam, view in todo:
-                results[(view, cam)] = Detection.from_dict(
-                    detect_one(path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None))
-                bar.advance(tid)
+            for task in todo:
+                run_here(task)
         else:
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")  # no fork of a threaded parent (OpenCV, rich)
-            from concurrent.futures.process import BrokenProcessPool
-
-            try:
-                with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx, initializer=_worker_init) as ex:
-                    futs = {ex.submit(detect_one, path, cam, view, board.spec, options,
-                                      amp_for.get(view) if cam == "depth" else None): (view, cam, path)
-                            for path, cam, view in todo}
-                    for fut in as_completed(futs):
-                        view, cam, path = futs[fut]
-                        try:
-                            results[(view, cam)] = Detection.from_dict(fut.result())
-                        except BrokenProcessPool:
-                            raise
-                        except Exception as e:  # a failed task: that view only
-                            results[(view, cam)] = Detection(
-                                view=view, camera=cam, found=False, image_path=path,
-                                error=f"{path}: detection worker failed ({type(e).__name__}: {e})")
-                        bar.advance(tid)
-            except BrokenProcessPool:
-                # workers could not start (e.g. a script without the __main__ guard that
-                # spawn needs) or one crashed: finish the remaining views in this process
-                for path, cam, view in todo:
-                    if (view, cam) not in results:
-                        results[(view, cam)] = Detection.from_dict(detect_one(
-                            path, cam, view, board.spec, options,
-                            amp_for.get(view) if cam == "depth" else None))
-                        bar.advance(tid)
+            _detect_parallel(todo, n_jobs, board, options, amp_for, results, run_here,
+                             lambda: bar.advance(tid))
     dets = [results[(view, cam)] for path, cam, view in tasks]
     if board.kind == "holes":
         from .holes import cross_check
@@ -330,6 +306,67 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
                     d.flags = list(dict.fromkeys(d.flags))
     return DetectionSet(board=board, detections=dets, root=str(capture_set.root), options=options,
                         reused=reused)
+
+
+def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board,
+                     options: dict[str, Any], amp_for: dict[str, str | None],
+                     results: dict[tuple[str, str], Detection], run_here, advance) -> None:
+    """Detect ``todo`` with ``n_jobs - 1`` spawned workers and this process.
+
+    The workers take tasks from the front of the list, this process from the back, so it
+    works while the workers start (a spawned worker imports numpy, scipy and OpenCV first:
+    about 0.5-1 s). A worker that fails a task marks that view undetected; a pool that
+    breaks (workers could not start, e.g. a script without the ``__main__`` guard that
+    spawn needs) leaves the rest to this process.
+    """
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+    import multiprocessing as mp
+
+    queue = deque(todo)
+    ctx = mp.get_context("spawn")  # no fork of a threaded parent (OpenCV, rich)
+    n_workers = n_jobs - 1
+    ahead = 2 * n_workers  # tasks queued in the pool, so a worker never waits for this one
+
+    def collect(done) -> None:
+        for fut in done:
+            path, cam, view = futs.pop(fut)
+            try:
+                results[(view, cam)] = Detection.from_dict(fut.result())
+            except BrokenProcessPool:
+                queue.append((path, cam, view))
+                raise
+            except Exception as e:  # a failed task: that view only
+                results[(view, cam)] = Detection(
+                    view=view, camera=cam, found=False, image_path=path,
+                    error=f"{path}: detection worker failed ({type(e).__name__}: {e})")
+            advance()
+
+    futs: dict[Any, tuple[str, str, str]] = {}
+    try:
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as ex:
+            while queue or futs:
+                while queue and len(futs) < ahead:
+                    path, cam, view = task = queue.popleft()
+                    try:
+                        fut = ex.submit(detect_one, path, cam, view, board.spec, options,
+                                        amp_for.get(view) if cam == "depth" else None)
+                    except BrokenProcessPool:
+                        queue.appendleft(task)
+                        raise
+                    futs[fut] = task
+                if queue:
+                    run_here(queue.pop())
+                    collect([f for f in list(futs) if f.done()])
+                elif futs:
+                    done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+                    collect(done)
+    except BrokenProcessPool:
+        queue.extend(futs.values())
+        for task in queue:
+            if (task[2], task[1]) not in results:
+                run_here(task)
 
 
 def _worker_init() -> None:
