@@ -18,11 +18,11 @@ def skew(v: np.ndarray) -> np.ndarray:
                      np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
-def distort(xy: np.ndarray, dist: np.ndarray, *, jac: bool = True):
+def distort(xy: np.ndarray, dist: np.ndarray, *, jac: bool = True, jac_dist: bool = True):
     """OpenCV distortion of (M, 2) normalized points.
 
     Returns (xyd (M, 2), d xyd / d xy (M, 2, 2), d xyd / d dist (M, 2, n)) with n = len(dist)
-    (the Jacobians are None when ``jac`` is False).
+    (the Jacobians are None when ``jac`` is False; the last one when ``jac_dist`` is False).
     """
     n = len(dist)
     d = np.zeros(8)
@@ -47,6 +47,8 @@ def distort(xy: np.ndarray, dist: np.ndarray, *, jac: bool = True):
     Jxy[:, 0, 1] = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
     Jxy[:, 1, 0] = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
     Jxy[:, 1, 1] = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
+    if not jac_dist:
+        return out, Jxy, None
     Jk = np.zeros((len(x), 2, 8))
     for j, rp in ((0, r2), (1, r4), (4, r6)):
         Jk[:, 0, j] = x * rp / den
@@ -90,19 +92,16 @@ def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True):
     return uv, dP, dI
 
 
-def unproject(uv: np.ndarray, intr: np.ndarray, *, jac: bool = True, iterations: int = 30):
-    """Undistorted normalized coordinates of (M, 2) pixels (Newton on the distortion).
-
-    Returns (xy (M, 2), d xy / d intr (M, 2, 4 + n)); the Jacobian follows from the
-    implicit function theorem on ``distort(xy) = ((u - cx) / fx, (v - cy) / fy)``.
-    """
+def undistort(uv: np.ndarray, intr: np.ndarray, *, iterations: int = 30) -> np.ndarray:
+    """Undistorted normalized coordinates (M, 2) of (M, 2) pixels: Newton on the distortion
+    from the distorted coordinates, until every step is below 1e-13 (or ``iterations``)."""
     fx, fy, cx, cy = intr[:4]
     dist = intr[4:]
     xd = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy], 1)
     xy = xd.copy()
     if np.any(dist):
         for _ in range(iterations):
-            f, Jxy, _ = distort(xy, dist)
+            f, Jxy, _ = distort(xy, dist, jac_dist=False)
             res = f - xd
             det = Jxy[:, 0, 0] * Jxy[:, 1, 1] - Jxy[:, 0, 1] * Jxy[:, 1, 0]
             step = np.stack([(Jxy[:, 1, 1] * res[:, 0] - Jxy[:, 0, 1] * res[:, 1]) / det,
@@ -110,8 +109,25 @@ def unproject(uv: np.ndarray, intr: np.ndarray, *, jac: bool = True, iterations:
             xy = xy - step
             if np.max(np.abs(step)) < 1e-13:
                 break
+    return xy
+
+
+def unproject(uv: np.ndarray, intr: np.ndarray, *, jac: bool = True, iterations: int = 30,
+              xy: np.ndarray | None = None):
+    """Undistorted normalized coordinates of (M, 2) pixels (:func:`undistort`).
+
+    Returns (xy (M, 2), d xy / d intr (M, 2, 4 + n)); the Jacobian follows from the
+    implicit function theorem on ``distort(xy) = ((u - cx) / fx, (v - cy) / fy)``.
+    xy : (M, 2) the result of ``undistort(uv, intr)`` when already known (it is not
+    recomputed).
+    """
+    fx, fy, cx, cy = intr[:4]
+    dist = intr[4:]
+    if xy is None:
+        xy = undistort(uv, intr, iterations=iterations)
     if not jac:
         return xy, None
+    xd = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy], 1)
     _, Jxy, Jk = distort(xy, dist)
     M = len(xy)
     rhs = np.zeros((M, 2, len(intr)))

@@ -1,4 +1,4 @@
-"""The joint RGB-ToF least-squares problem: state, residual blocks, analytic sparse Jacobian, LM.
+"""The joint RGB-ToF least-squares problem: state, residual blocks, analytic Jacobian, LM.
 
 Private to tofcal.solve.stereo. Parameters (docs/conventions.md for the frames):
 
@@ -14,15 +14,23 @@ observed*, each block multiplied by its weight (1 / noise sigma):
 1. RGB reprojection (px), 2. ToF IR reprojection (px), 3. depth: the depth the sensor
 should report for the board plane along the pixel's ray minus the measured depth (mm).
 
-The Gauss-Newton system ``J^T J`` is small (a few hundred parameters) and is formed from
-the sparse Jacobian and solved exactly (Cholesky), with Marquardt damping on a
+Every residual depends on the *shared* parameters (intrinsics, extrinsics, depth model:
+the first ``Layout.n_shared`` columns) and on its own view's pose only, so ``J^T J`` is a
+block arrow: shared x shared (dense, a few dozen square), one 6 x 6 block per view and the
+shared x pose couplings. :func:`normal_equations` accumulates these blocks from the
+Jacobian of a few views at a time (:func:`pieces`, at most ~``CHUNK_ROWS`` rows), so the
+full Jacobian is never held and the memory does not grow with the number of views beyond
+the observations themselves. The LM step is solved exactly with a Schur complement over
+the poses (as tofcal.solve.lm does for one camera), with Marquardt damping on the
 column-normalized system: no iterative inner solver (CALIBRATION-NOTES: lsmr stalls).
+The covariance (:func:`covariance`) and the leverages (:func:`leverages`) come from the
+same blocks. :func:`evaluate` still builds the whole sparse Jacobian, for tests.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -108,6 +116,12 @@ class Layout:
     n: int
     names: list[str] = field(default_factory=list)
 
+    @property
+    def n_shared(self) -> int:
+        """Number of free shared parameters: columns 0 .. n_shared - 1 (the poses follow,
+        view v in columns ``n_shared + 6 v .. + 5``, by construction in :meth:`build`)."""
+        return self.n - int(self.pose_cols.size)
+
     @classmethod
     def build(cls, *, rgb_free: np.ndarray, tof_free: np.ndarray, ext_free: bool,
               dm_free: np.ndarray, n_views: int, rgb_names: list[str], tof_names: list[str],
@@ -170,34 +184,36 @@ class Data:
     depth_kind: str
     model: DepthCorrection
     use_depth: bool = True
+    _rays: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_rows(self) -> tuple[int, int, int]:
         return 2 * len(self.rgb_vi), 2 * len(self.tof_vi), len(self.d_vi) if self.use_depth else 0
 
+    def undistorted(self, tof: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Undistorted normalized coordinates (len(idx), 2) of the depth pixels ``idx`` with
+        the ToF intrinsics ``tof``, remembered for the last intrinsics seen (the solve
+        evaluates each accepted state twice: its cost, then its Jacobian). (M, 2) floats:
+        O(the depth samples), not of the Jacobian."""
+        c = self._rays
+        key = np.asarray(tof, float).tobytes()
+        if c.get("pix") is not self.d_pix or c.get("key") != key:
+            c.clear()
+            c.update(pix=self.d_pix, key=key, xy=np.empty((len(self.d_pix), 2)),
+                     done=np.zeros(len(self.d_pix), bool))
+        todo = idx[~c["done"][idx]]
+        if len(todo):
+            c["xy"][todo] = K.undistort(self.d_pix[todo], tof)
+            c["done"][todo] = True
+        return c["xy"][idx]
 
-class _Coo:
-    def __init__(self) -> None:
-        self.r: list[np.ndarray] = []
-        self.c: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
 
-    def add(self, rows: np.ndarray, D: np.ndarray, cols: np.ndarray) -> None:
-        """rows (M, R), D (M, R, K), cols (M, K) (or (K,)); entries with col -1 dropped."""
-        M, R, Kc = D.shape
-        cols = np.broadcast_to(cols, (M, Kc))
-        rr = np.broadcast_to(rows[:, :, None], (M, R, Kc))
-        cc = np.broadcast_to(cols[:, None, :], (M, R, Kc))
-        keep = cc >= 0
-        self.r.append(rr[keep])
-        self.c.append(cc[keep])
-        self.v.append(D[keep])
-
-    def matrix(self, m: int, n: int) -> sp.csr_matrix:
-        if not self.r:
-            return sp.csr_matrix((m, n))
-        return sp.csr_matrix((np.concatenate(self.v), (np.concatenate(self.r), np.concatenate(self.c))),
-                             shape=(m, n))
+#: Rows of Jacobian computed at once: whole views are grouped up to about this many rows
+#: (one view's rows are never split), so a piece holds ~CHUNK_ROWS x (n_shared + 6) floats
+#: (~1 MiB; ~3.5 MiB peak with the temporaries). Residuals alone (no Jacobian) are
+#: computed RESIDUAL_CHUNK_ROWS at a time.
+CHUNK_ROWS = 4096
+RESIDUAL_CHUNK_ROWS = 4 * CHUNK_ROWS
 
 
 def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -213,84 +229,382 @@ def point_weights(w: dict[str, Any], data: Data, n_views: int) -> dict[str, np.n
     return out
 
 
-def evaluate(st: State, data: Data, lay: Layout, w: dict[str, Any], *, jac: bool = True):
-    """Weighted residual vector (and the sparse Jacobian when ``jac``).
+# --- residual rows of a few views at a time -----------------------------------------------
+@dataclass
+class Piece:
+    """Weighted residual rows of a group of consecutive views, sorted by view.
+
+    rows : (m,) int, positions of these rows in the full residual vector (the order of
+    :func:`evaluate`: RGB x/y per point, then ToF x/y per point, then depth samples);
+    r : (m,) weighted residuals (px / sigma or mm / sigma); vi : (m,) view index,
+    non-decreasing; J : (m, n_shared + 6) weighted Jacobian, the shared columns in Layout
+    order and then the 6 pose columns (w rad, t mm) of the row's own view (None without jac).
+    """
+
+    rows: np.ndarray
+    r: np.ndarray
+    vi: np.ndarray
+    J: np.ndarray | None
+
+    def segments(self) -> Iterator[tuple[int, int, int]]:
+        """(view, start, stop) of each view's rows in this piece."""
+        if not len(self.vi):
+            return
+        cut = np.flatnonzero(np.diff(self.vi)) + 1
+        starts = np.r_[0, cut]
+        stops = np.r_[cut, len(self.vi)]
+        for s, e in zip(starts.tolist(), stops.tolist()):
+            yield int(self.vi[s]), s, e
+
+
+def _by_view(vi: np.ndarray, n_views: int) -> tuple[np.ndarray | None, np.ndarray]:
+    """(order, starts (V + 1,)): observation indices sorted by view (stable; None when
+    ``vi`` is sorted already, the usual case) and where each view's run starts in that order."""
+    vi = np.asarray(vi)
+    if len(vi) < 2 or np.all(vi[1:] >= vi[:-1]):
+        order, svi = None, vi
+    else:
+        order = np.argsort(vi, kind="stable")
+        svi = vi[order]
+    return order, np.searchsorted(svi, np.arange(n_views + 1))
+
+
+def view_groups(data: Data, n_views: int, chunk_rows: int) -> list[tuple[int, int]]:
+    """Consecutive view ranges [a, b) holding about ``chunk_rows`` residual rows each."""
+    per = 2 * np.bincount(data.rgb_vi, minlength=n_views) + 2 * np.bincount(data.tof_vi, minlength=n_views)
+    if data.use_depth:
+        per = per + np.bincount(data.d_vi, minlength=n_views)
+    groups, a, acc = [], 0, 0
+    for v, k in enumerate(per.tolist()):
+        acc += k
+        if acc >= chunk_rows:
+            groups.append((a, v + 1))
+            a, acc = v + 1, 0
+    if a < n_views:
+        groups.append((a, n_views))
+    return groups
+
+
+def _put(X: np.ndarray, D: np.ndarray, cols: np.ndarray) -> None:
+    """Write D (M, R, K) into the shared columns ``cols`` (K,) of X (M * R, ...); -1 = fixed."""
+    free = cols >= 0
+    if free.any():
+        X[:, cols[free]] = D[:, :, free].reshape(len(X), -1)
+
+
+def _rgb_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
+    """Block 1 (RGB reprojection) for the points ``idx``: (rows, r, vi, J) as in Piece."""
+    vi = data.rgb_vi[idx]
+    RXb = _rot_apply(st.R_v[vi], data.rgb_X[idx])
+    uv, dP, dI = K.project(RXb + st.t_v[vi], st.rgb, jac=jac)
+    wr = wv[vi][:, None]
+    r = (wr * (uv - data.rgb_uv[idx])).ravel()
+    rows = (2 * idx[:, None] + np.arange(2)).ravel()
+    if not jac:
+        return rows, r, np.repeat(vi, 2), None
+    ng = lay.n_shared
+    X = np.zeros((len(r), ng + 6))
+    wr = wr[:, :, None]
+    _put(X, wr * dI, lay.rgb_cols)
+    dpose = np.concatenate([-np.einsum("mij,mjk->mik", dP, K.skew(RXb)), dP], axis=2)
+    X[:, ng:] = (wr * dpose).reshape(-1, 6)
+    return rows, r, np.repeat(vi, 2), X
+
+
+def _tof_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
+    """Block 2 (ToF IR reprojection) for the points ``idx``: (rows, r, vi, J) as in Piece."""
+    vi = data.tof_vi[idx]
+    RXb = _rot_apply(st.R_v[vi], data.tof_X[idx])
+    a = RXb + st.t_v[vi] - st.t_e
+    uv, dP, dI = K.project(a @ st.R_e, st.tof, jac=jac)  # a @ R_e = R_e^T a
+    wt = wv[vi][:, None]
+    r = (wt * (uv - data.tof_uv[idx])).ravel()
+    rows = 2 * len(data.rgb_vi) + (2 * idx[:, None] + np.arange(2)).ravel()
+    if not jac:
+        return rows, r, np.repeat(vi, 2), None
+    ng = lay.n_shared
+    X = np.zeros((len(r), ng + 6))
+    wt = wt[:, :, None]
+    _put(X, wt * dI, lay.tof_cols)
+    dPr = dP @ st.R_e.T  # d uv / d X_rgb
+    dpose = np.concatenate([-np.einsum("mij,mjk->mik", dPr, K.skew(RXb)), dPr], axis=2)
+    X[:, ng:] = (wt * dpose).reshape(-1, 6)
+    dext = np.concatenate([np.einsum("mij,mjk->mik", dPr, K.skew(a)), -dPr], axis=2)
+    _put(X, wt * dext, lay.ext_cols)
+    return rows, r, np.repeat(vi, 2), X
+
+
+def _depth_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
+    """Block 3 (depth to the board plane) for the samples ``idx``: (rows, r, vi, J)."""
+    vi = data.d_vi[idx]
+    xy, dxy = K.unproject(data.d_pix[idx], st.tof, jac=jac, xy=data.undistorted(st.tof, idx))
+    ray = np.column_stack([xy, np.ones(len(xy))])
+    n = st.R_v[vi][:, :, 2]
+    a = st.t_v[vi] - st.t_e
+    b = ray @ st.R_e.T
+    s = np.einsum("mi,mi->m", n, a)
+    q = np.einsum("mi,mi->m", n, b)
+    z = s / q
+    L = np.linalg.norm(ray, axis=1) if data.depth_kind == "radial" else np.ones(len(z))
+    pred, dm_dp, dm_dt = data.model.jacobian_measured_from_true(st.dm, z * L)
+    wd = wv[vi]
+    r = wd * (pred - data.d_meas[idx])
+    rows = 2 * len(data.rgb_vi) + 2 * len(data.tof_vi) + idx
+    if not jac:
+        return rows, r, vi, None
+    ng = lay.n_shared
+    X = np.zeros((len(r), ng + 6))
+    g = (wd * dm_dt * L)[:, None]  # d residual / d z
+    dz_wv = np.cross(n, a) / q[:, None] - (z / q)[:, None] * np.cross(n, b)
+    X[:, ng:] = g * np.concatenate([dz_wv, n / q[:, None]], axis=1)
+    dz_we = -(z / q)[:, None] * np.cross(b, n)
+    _put(X, (g * np.concatenate([dz_we, -n / q[:, None]], axis=1))[:, None, :], lay.ext_cols)
+    n_tof_frame = n @ st.R_e  # R_e^T n
+    dtrue_dxy = (-(z / q) * L)[:, None] * n_tof_frame[:, :2]
+    if data.depth_kind == "radial":
+        dtrue_dxy = dtrue_dxy + (z / L)[:, None] * xy
+    dintr = (wd * dm_dt)[:, None] * np.einsum("mi,mik->mk", dtrue_dxy, dxy)
+    _put(X, dintr[:, None, :], lay.tof_cols)
+    _put(X, (wd[:, None] * dm_dp)[:, None, :], lay.dm_cols)
+    return rows, r, vi, X
+
+
+def pieces(st: State, data: Data, lay: Layout, w: dict[str, Any], *, jac: bool = True,
+           chunk_rows: int | None = None) -> Iterator[Piece]:
+    """The weighted residuals (and Jacobian) of all rows, a few whole views at a time.
 
     w : {"rgb", "tof", "depth"} -> weight (1 / sigma), a scalar or one per view (V,).
+    Each Piece covers the views of one :func:`view_groups` range, so its arrays are
+    O(chunk_rows) whatever the number of views (default CHUNK_ROWS, or
+    RESIDUAL_CHUNK_ROWS without ``jac``).
     """
+    if chunk_rows is None:
+        chunk_rows = CHUNK_ROWS if jac else RESIDUAL_CHUNK_ROWS
+    V = len(st.R_v)
     n_rgb, n_tof, n_d = data.n_rows
-    pw = point_weights(w, data, len(st.R_v))
-    res = np.empty(n_rgb + n_tof + n_d)
-    coo = _Coo() if jac else None
-    # --- block 1: RGB reprojection -------------------------------------------------
-    if n_rgb:
-        vi = data.rgb_vi
-        RXb = _rot_apply(st.R_v[vi], data.rgb_X)
-        Xr = RXb + st.t_v[vi]
-        uv, dP, dI = K.project(Xr, st.rgb, jac=jac)
-        wr = pw["rgb"][:, None]
-        res[:n_rgb] = (wr * (uv - data.rgb_uv)).ravel()
+    blocks = []
+    for key, n, vi, fn in (("rgb", n_rgb, data.rgb_vi, _rgb_rows), ("tof", n_tof, data.tof_vi, _tof_rows),
+                           ("depth", n_d, data.d_vi, _depth_rows)):
+        if n:
+            wv = np.broadcast_to(np.asarray(w[key], float), (max(V, 1),))
+            blocks.append((fn, wv) + _by_view(vi, V))
+    for a, b in view_groups(data, V, chunk_rows):
+        parts = []
+        for fn, wv, order, starts in blocks:
+            idx = np.arange(starts[a], starts[b]) if order is None else order[starts[a]:starts[b]]
+            if len(idx):
+                parts.append(fn(st, data, lay, idx, wv, jac))
+        if not parts:
+            continue
+        if len(parts) == 1:
+            rows, r, vi, J = parts[0]
+        else:
+            vi = np.concatenate([p[2] for p in parts])
+            o = np.argsort(vi, kind="stable")  # per view: RGB rows, then ToF, then depth
+            vi = vi[o]
+            rows = np.concatenate([p[0] for p in parts])[o]
+            r = np.concatenate([p[1] for p in parts])[o]
+            J = np.concatenate([p[3] for p in parts])[o] if jac else None
+        del parts
+        yield Piece(rows, r, vi, J)
+        del rows, r, vi, J  # before the next piece is computed: one piece alive at a time
+
+
+def evaluate(st: State, data: Data, lay: Layout, w: dict[str, Any], *, jac: bool = True):
+    """Weighted residual vector (m,) (and the whole sparse (m, n) Jacobian when ``jac``).
+
+    The solve itself never builds the whole Jacobian (:func:`normal_equations`); it is
+    here for tests and diagnostics. w : as in :func:`pieces`.
+    """
+    res = np.empty(sum(data.n_rows))
+    rr, cc, vv = [], [], []
+    ng = lay.n_shared
+    for pc in pieces(st, data, lay, w, jac=jac):
+        res[pc.rows] = pc.r
         if jac:
-            rows = np.arange(n_rgb).reshape(-1, 2)
-            wr = wr[:, :, None]
-            coo.add(rows, wr * dI, lay.rgb_cols)
-            dpose = np.concatenate([-np.einsum("mij,mjk->mik", dP, K.skew(RXb)), dP], axis=2)
-            coo.add(rows, wr * dpose, lay.pose_cols[vi])
-    # --- block 2: ToF IR reprojection ---------------------------------------------------
-    if n_tof:
-        vi = data.tof_vi
-        RXb = _rot_apply(st.R_v[vi], data.tof_X)
-        a = RXb + st.t_v[vi] - st.t_e
-        Xt = a @ st.R_e  # R_e^T a
-        uv, dP, dI = K.project(Xt, st.tof, jac=jac)
-        wt = pw["tof"][:, None]
-        res[n_rgb:n_rgb + n_tof] = (wt * (uv - data.tof_uv)).ravel()
-        if jac:
-            rows = n_rgb + np.arange(n_tof).reshape(-1, 2)
-            wt = wt[:, :, None]
-            coo.add(rows, wt * dI, lay.tof_cols)
-            dPr = dP @ st.R_e.T  # d uv / d X_rgb
-            dpose = np.concatenate([-np.einsum("mij,mjk->mik", dPr, K.skew(RXb)), dPr], axis=2)
-            coo.add(rows, wt * dpose, lay.pose_cols[vi])
-            dext = np.concatenate([np.einsum("mij,mjk->mik", dPr, K.skew(a)), -dPr], axis=2)
-            coo.add(rows, wt * dext, lay.ext_cols)
-    # --- block 3: depth to board plane ----------------------------------------------------
-    if n_d:
-        vi = data.d_vi
-        r0 = n_rgb + n_tof
-        xy, dxy = K.unproject(data.d_pix, st.tof, jac=jac)
-        ray = np.column_stack([xy, np.ones(len(xy))])
-        n = st.R_v[vi][:, :, 2]
-        a = st.t_v[vi] - st.t_e
-        b = ray @ st.R_e.T
-        s = np.einsum("mi,mi->m", n, a)
-        q = np.einsum("mi,mi->m", n, b)
-        z = s / q
-        L = np.linalg.norm(ray, axis=1) if data.depth_kind == "radial" else np.ones(len(z))
-        true = z * L
-        pred, dm_dp, dm_dt = data.model.jacobian_measured_from_true(st.dm, true)
-        wd = pw["depth"]
-        res[r0:] = wd * (pred - data.d_meas)
-        if jac:
-            rows = r0 + np.arange(n_d).reshape(-1, 1)
-            g = (wd * dm_dt * L)[:, None]  # d residual / d z
-            dz_wv = np.cross(n, a) / q[:, None] - (z / q)[:, None] * np.cross(n, b)
-            dz_tv = n / q[:, None]
-            dpose = g * np.concatenate([dz_wv, dz_tv], axis=1)
-            coo.add(rows, dpose[:, None, :], lay.pose_cols[vi])
-            dz_we = -(z / q)[:, None] * np.cross(b, n)
-            dext = g * np.concatenate([dz_we, -n / q[:, None]], axis=1)
-            coo.add(rows, dext[:, None, :], lay.ext_cols)
-            n_tof_frame = n @ st.R_e  # R_e^T n
-            dtrue_dxy = (-(z / q) * L)[:, None] * n_tof_frame[:, :2]
-            if data.depth_kind == "radial":
-                dtrue_dxy = dtrue_dxy + (z / L)[:, None] * xy
-            dintr = (wd * dm_dt)[:, None] * np.einsum("mi,mik->mk", dtrue_dxy, dxy)
-            coo.add(rows, dintr[:, None, :], lay.tof_cols)
-            coo.add(rows, (wd[:, None] * dm_dp)[:, None, :], lay.dm_cols)
+            cols = np.concatenate([np.broadcast_to(np.arange(ng), (len(pc.rows), ng)),
+                                   lay.pose_cols[pc.vi]], axis=1)
+            keep = pc.J != 0
+            rr.append(np.broadcast_to(pc.rows[:, None], keep.shape)[keep])
+            cc.append(cols[keep])
+            vv.append(pc.J[keep])
     if not jac:
         return res
-    return res, coo.matrix(len(res), lay.n)
+    if not rr:
+        return res, sp.csr_matrix((len(res), lay.n))
+    return res, sp.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))),
+                              shape=(len(res), lay.n))
+
+
+# --- normal equations in block-arrow form ----------------------------------------------------
+@dataclass
+class Normal:
+    """``J^T J`` and ``J^T r`` of the weighted problem, in block-arrow form (ns = n_shared).
+
+    A : (ns, ns) shared x shared; W : (V, ns, 6) shared x pose of view v; U : (V, 6, 6)
+    pose x pose of view v (the pose blocks of different views do not couple);
+    g : (ns,) and gp : (V, 6) the gradient ``J^T r``; r : (m,) the weighted residuals.
+    """
+
+    A: np.ndarray
+    W: np.ndarray
+    U: np.ndarray
+    g: np.ndarray
+    gp: np.ndarray
+    r: np.ndarray
+
+    @property
+    def cost(self) -> float:
+        return 0.5 * float(self.r @ self.r)
+
+    def scales(self) -> tuple[np.ndarray, np.ndarray]:
+        """Column norms of J, (ns,) and (V, 6), zeros replaced by 1 (Marquardt scaling)."""
+        dg = np.sqrt(np.diag(self.A)).copy()
+        dp = np.sqrt(np.diagonal(self.U, axis1=1, axis2=2)).copy()
+        dg[dg == 0] = 1.0
+        dp[dp == 0] = 1.0
+        return dg, dp
+
+    def full_matrix(self) -> np.ndarray:
+        """The whole (n, n) ``J^T J`` (n = ns + 6 V), for diagnostics (condition number)."""
+        ns, V = len(self.A), len(self.U)
+        M = np.zeros((ns + 6 * V, ns + 6 * V))
+        M[:ns, :ns] = self.A
+        for v in range(V):
+            c = slice(ns + 6 * v, ns + 6 * v + 6)
+            M[:ns, c] = self.W[v]
+            M[c, :ns] = self.W[v].T
+            M[c, c] = self.U[v]
+        return M
+
+
+def normal_equations(st: State, data: Data, lay: Layout, w: dict[str, Any], *,
+                     chunk_rows: int | None = None) -> Normal:
+    """Accumulate :class:`Normal` view by view from :func:`pieces` (w, chunk_rows as there)."""
+    ns, V = lay.n_shared, len(st.R_v)
+    A, g = np.zeros((ns, ns)), np.zeros(ns)
+    W, U, gp = np.zeros((V, ns, 6)), np.zeros((V, 6, 6)), np.zeros((V, 6))
+    r = np.empty(sum(data.n_rows))
+    for pc in pieces(st, data, lay, w, chunk_rows=chunk_rows):
+        r[pc.rows] = pc.r
+        for v, s, e in pc.segments():
+            X = pc.J[s:e]
+            G = X.T @ X
+            b = X.T @ pc.r[s:e]
+            A += G[:ns, :ns]
+            W[v] += G[:ns, ns:]
+            U[v] += G[ns:, ns:]
+            g += b[:ns]
+            gp[v] += b[ns:]
+        pc = X = None  # (the generator computes the next piece while the loop variable lives)
+    return Normal(A, W, U, g, gp, r)
+
+
+def _normalized(ne: Normal):
+    """The column-normalized blocks (correlation-like scaling) and the scales."""
+    dg, dp = ne.scales()
+    As = ne.A / np.outer(dg, dg)
+    Ws = ne.W / dg[None, :, None] / dp[:, None, :]
+    Us = ne.U / dp[:, :, None] / dp[:, None, :]
+    return As, Ws, Us, ne.g / dg, ne.gp / dp, dg, dp
+
+
+def _schur_solve(As: np.ndarray, Ws: np.ndarray, Us: np.ndarray, bg: np.ndarray, bp: np.ndarray):
+    """Solve [[As, Ws], [Ws^T, blockdiag(Us)]] [x; y] = [bg; bp] (shapes as in Normal) by
+    eliminating the poses; LinAlgError when a block or the reduced system is singular."""
+    ns = len(As)
+    if len(Us):
+        UiWt = np.linalg.solve(Us, Ws.transpose(0, 2, 1))  # (V, 6, ns)
+        Uib = np.linalg.solve(Us, bp[:, :, None])[:, :, 0]  # (V, 6)
+        S = As - np.einsum("vgk,vkh->gh", Ws, UiWt)
+        rhs = bg - np.einsum("vgk,vk->g", Ws, Uib)
+    else:
+        UiWt, Uib, S, rhs = np.zeros((0, 6, ns)), np.zeros((0, 6)), As, bg
+    x = np.linalg.solve(S, rhs) if ns else np.zeros(0)
+    y = Uib - np.einsum("vkg,g->vk", UiWt, x)
+    return x, y
+
+
+@dataclass
+class Covariance:
+    """``(J^T J)^-1`` in blocks (unscaled: multiply by the variance factor), ns = n_shared.
+
+    shared : (ns, ns); cross : (V, ns, 6) shared x pose of view v; poses : (V, 6, 6).
+    ``full()`` gives the whole (n, n) matrix in Layout column order (pose-pose couplings
+    between views included).
+    """
+
+    shared: np.ndarray
+    cross: np.ndarray
+    poses: np.ndarray
+    _parts: tuple | None = None  # (Si, B, Ui, dg, dp) of the Schur inverse
+    _full: np.ndarray | None = None
+
+    def view_block(self, v: int) -> np.ndarray:
+        """(ns + 6, ns + 6) covariance of the shared parameters and the pose of view v."""
+        return np.block([[self.shared, self.cross[v]], [self.cross[v].T, self.poses[v]]])
+
+    def full(self) -> np.ndarray:
+        if self._full is not None:
+            return self._full
+        Si, B, Ui, dg, dp = self._parts
+        ns, V = len(Si), len(Ui)
+        Bf = B.transpose(1, 0, 2).reshape(ns, 6 * V)
+        C = np.zeros((ns + 6 * V, ns + 6 * V))
+        C[:ns, :ns] = Si
+        C[:ns, ns:] = -Si @ Bf
+        C[ns:, :ns] = C[:ns, ns:].T
+        C[ns:, ns:] = Bf.T @ Si @ Bf
+        for v in range(V):
+            c = slice(ns + 6 * v, ns + 6 * v + 6)
+            C[c, c] += Ui[v]
+        d = np.concatenate([dg, dp.ravel()])
+        return C / np.outer(d, d)
+
+    @classmethod
+    def from_full(cls, C: np.ndarray, n_shared: int, n_views: int) -> "Covariance":
+        ns = n_shared
+        cross = np.stack([C[:ns, ns + 6 * v:ns + 6 * v + 6] for v in range(n_views)]) if n_views \
+            else np.zeros((0, ns, 6))
+        poses = np.stack([C[ns + 6 * v:ns + 6 * v + 6, ns + 6 * v:ns + 6 * v + 6] for v in range(n_views)]) \
+            if n_views else np.zeros((0, 6, 6))
+        return cls(C[:ns, :ns], cross, poses, None, C)
+
+
+def covariance(ne: Normal) -> Covariance:
+    """``(J^T J)^-1`` by the Schur complement on the column-normalized blocks.
+
+    The shared block is the inverse of the reduced (Schur) matrix; raises
+    np.linalg.LinAlgError when a pose block or the reduced matrix is singular.
+    """
+    As, Ws, Us, _, _, dg, dp = _normalized(ne)
+    ns, V = len(As), len(Us)
+    Ui = np.linalg.inv(Us) if V else np.zeros((0, 6, 6))
+    B = Ws @ Ui  # (V, ns, 6)
+    S = As - np.einsum("vgk,vhk->gh", B, Ws) if V else As
+    S = 0.5 * (S + S.T)
+    Si = np.linalg.inv(S) if ns else np.zeros((0, 0))
+    SiB = Si @ B  # (V, ns, 6)
+    cross = -SiB / dg[None, :, None] / dp[:, None, :]
+    poses = (Ui + np.einsum("vgk,vgl->vkl", B, SiB)) / dp[:, :, None] / dp[:, None, :]
+    return Covariance(Si / np.outer(dg, dg), cross, poses, (Si, B, Ui, dg, dp))
+
+
+def leverages(st: State, data: Data, lay: Layout, w: dict[str, Any], cov: Covariance, *,
+              chunk_rows: int | None = None) -> np.ndarray:
+    """Hat diagonal ``h_i = J_i (J^T J)^-1 J_i^T`` (m,), in evaluate's row order.
+
+    A row touches the shared parameters and its view's pose only, so h_i needs the
+    (ns + 6)^2 covariance block of that view: computed view by view, never the whole J.
+    cov : :func:`covariance` of the same weighted problem (w as in :func:`pieces`).
+    """
+    h = np.empty(sum(data.n_rows))
+    for pc in pieces(st, data, lay, w, chunk_rows=chunk_rows):
+        for v, s, e in pc.segments():
+            X = pc.J[s:e]
+            h[pc.rows[s:e]] = np.einsum("ij,ij->i", X @ cov.view_block(v), X)
+        pc = X = None
+    return h
 
 
 @dataclass
@@ -304,28 +618,30 @@ class LMInfo:
 
 def solve_lm(st: State, data: Data, lay: Layout, w: dict[str, Any], *, max_iterations: int = 100,
              ftol: float = 1e-12, xtol: float = 1e-10) -> tuple[State, LMInfo]:
-    """Levenberg-Marquardt on the exact (Cholesky) normal equations."""
-    r, J = evaluate(st, data, lay, w)
-    cost = 0.5 * float(r @ r)
+    """Levenberg-Marquardt on the exact normal equations (Schur complement over the poses).
+
+    Each iteration solves ``(D^-1 J^T J D^-1 + lam I) s = -D^-1 J^T r``, D the column norms
+    of J, for the step ``D^-1 s``; stops when the cost decrease < ftol * cost or |s| <
+    xtol (1 + sqrt(n)). Memory: the blocks of :class:`Normal` plus one piece of Jacobian.
+    """
+    ne = normal_equations(st, data, lay, w)
+    cost = ne.cost
     cost0 = cost
     lam = 1e-3
     if lay.n == 0:
         return st, LMInfo(0, cost, cost, True, "nothing to optimize")
     for it in range(1, max_iterations + 1):
-        A = (J.T @ J).toarray()
-        g = J.T @ r
-        d = np.sqrt(np.diag(A))
-        d[d == 0] = 1.0
-        As = A / np.outer(d, d)
-        gs = g / d
+        As, Ws, Us, gs, gps, dg, dp = _normalized(ne)
+        eye_g, eye_p = np.eye(len(As)), np.eye(6)
         accepted = False
         while lam < 1e12:
             try:
-                step_s = np.linalg.solve(As + lam * np.eye(lay.n), -gs)
+                x, y = _schur_solve(As + lam * eye_g, Ws, Us + lam * eye_p, -gs, -gps)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            cand = lay.apply(st, step_s / d)
+            step_s = np.concatenate([x, y.ravel()])
+            cand = lay.apply(st, step_s / np.concatenate([dg, dp.ravel()]))
             r_new = evaluate(cand, data, lay, w, jac=False)
             cost_new = 0.5 * float(r_new @ r_new)
             if np.isfinite(cost_new) and cost_new <= cost:
@@ -341,5 +657,5 @@ def solve_lm(st: State, data: Data, lay: Layout, w: dict[str, Any], *, max_itera
         small_step = np.linalg.norm(step_s) < xtol * (1.0 + np.sqrt(lay.n))
         if decrease <= ftol * max(cost, 1e-300) or small_step:
             return st, LMInfo(it, cost, cost0, True, "converged")
-        r, J = evaluate(st, data, lay, w)
+        ne = normal_equations(st, data, lay, w)
     return st, LMInfo(max_iterations, cost, cost0, False, f"no convergence after {max_iterations} iterations")

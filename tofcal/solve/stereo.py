@@ -486,8 +486,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
         if not info_lm.converged:
             raise SolveError(f"stereo solve did not converge: {info_lm.message} (last cost "
                              f"{info_lm.cost:.6g}, initial {info_lm.initial_cost:.6g})")
-        r, J = P.evaluate(st, data, lay, w)
-        new = _block_sigmas(r, J, data, w, V, per_view=per_view_weights)
+        r, new = _residual_sigmas(st, data, lay, w, per_view=per_view_weights)
         passes.append({"sigmas": dict(pooled), "cost": info_lm.cost, "iterations": info_lm.iterations})
         if pass_no == 0 and use_depth and outlier_sigma > 0 and "depth" in new:
             nr = sum(data.n_rows[:2])
@@ -497,8 +496,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
             if not keep.all():
                 n_outliers = int((~keep).sum())
                 data.d_pix, data.d_meas, data.d_vi = data.d_pix[keep], data.d_meas[keep], data.d_vi[keep]
-                r, J = P.evaluate(st, data, lay, w)
-                new = _block_sigmas(r, J, data, w, V, per_view=per_view_weights)
+                r, new = _residual_sigmas(st, data, lay, w, per_view=per_view_weights)
         change = 0.0
         for k in estimated:
             if k in new:
@@ -510,21 +508,21 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
     st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=max_iterations)
     if not info_lm.converged:
         raise SolveError(f"stereo solve did not converge: {info_lm.message} (last cost {info_lm.cost:.6g})")
-    r, J = P.evaluate(st, data, lay, w)
+    ne = P.normal_equations(st, data, lay, w)
+    r = ne.r
     pw_final = P.point_weights(w, data, V)
 
-    # --- covariance ---------------------------------------------------------------------------------
-    A = (J.T @ J).toarray()
+    # --- covariance (Schur complement over the poses: the whole J is never formed) -------------------
     dof = max(len(r) - lay.n, 1)
     var_factor = float(r @ r) / dof
     try:
-        cov = np.linalg.inv(A)
+        cov = P.covariance(ne).full()
     except np.linalg.LinAlgError:
         raise SolveError("degenerate geometry: the normal equations are singular (a parameter is not "
                          "determined by these views; fix it or add tilted views)") from None
     cov_scaled = cov * max(var_factor, 1e-300)
     sd = np.sqrt(np.maximum(np.diag(cov_scaled), 0.0))
-    if np.any(np.diag(cov) < 0) or np.linalg.cond(A) > 1e15:
+    if np.any(np.diag(cov) < 0) or np.linalg.cond(ne.full_matrix()) > 1e15:
         warnings.append("the normal equations are nearly singular: some standard errors are meaningless")
 
     def pick_std(cols: np.ndarray) -> np.ndarray:
@@ -598,9 +596,10 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
 
 
 def _leverages(J, Ainv: np.ndarray, *, chunk_rows: int = 4096) -> np.ndarray:
-    """Hat diagonal h_i = J_i A^-1 J_i^T of a sparse (m, n) J, in row chunks: J @ A^-1 in one
-    piece is a dense (m, n) matrix, which grows with the square of the number of views
-    (62 MiB at 40 views); the chunks keep it at chunk_rows * n."""
+    """Hat diagonal h_i = J_i A^-1 J_i^T of a sparse (m, n) J, in row chunks.
+
+    The reference for :func:`_stereo_problem.leverages`, which the solve uses: that one
+    never forms J (it works view by view from the block covariance)."""
     J = J.tocsr()
     h = np.empty(J.shape[0])
     for a in range(0, J.shape[0], chunk_rows):
@@ -609,20 +608,30 @@ def _leverages(J, Ainv: np.ndarray, *, chunk_rows: int = 4096) -> np.ndarray:
     return h
 
 
-def _block_sigmas(r: np.ndarray, J, data: P.Data, w: dict[str, Any], n_views: int, *,
+def _residual_sigmas(st: P.State, data: P.Data, lay: P.Layout, w: dict[str, Any], *,
+                     per_view: bool = True) -> tuple[np.ndarray, dict[str, tuple[float, np.ndarray]]]:
+    """Weighted residuals (m,) at ``st`` and :func:`_block_sigmas` from them, with the
+    leverages from the block covariance (pseudo-inverse when the normal equations are
+    singular); memory O(one view's Jacobian), not O(J)."""
+    V = len(st.R_v)
+    ne = P.normal_equations(st, data, lay, w)
+    try:
+        cov = P.covariance(ne)
+    except np.linalg.LinAlgError:
+        cov = P.Covariance.from_full(np.linalg.pinv(ne.full_matrix()), lay.n_shared, V)
+    h = P.leverages(st, data, lay, w, cov)
+    return ne.r, _block_sigmas(ne.r, h, data, w, V, per_view=per_view)
+
+
+def _block_sigmas(r: np.ndarray, h: np.ndarray, data: P.Data, w: dict[str, Any], n_views: int, *,
                   per_view: bool = True, prior_dof: float = 30.0) -> dict[str, tuple[float, np.ndarray]]:
     """Noise sigma per block from the residuals, corrected by the leverages (hat diagonal).
 
+    r : (m,) weighted residuals, h : (m,) their leverages (evaluate's row order).
     Returns {block: (pooled sigma, (V,) per-view sigma)}. A view's sigma is shrunk towards
     the pooled one with the weight of ``prior_dof`` degrees of freedom (a view with few
     points keeps about the pooled value); ``per_view=False`` gives every view the pooled one.
     """
-    A = (J.T @ J).toarray()
-    try:
-        Ainv = np.linalg.inv(A)
-    except np.linalg.LinAlgError:
-        Ainv = np.linalg.pinv(A)
-    h = _leverages(J, Ainv)
     pw = P.point_weights(w, data, n_views)
     n_rgb, n_tof, n_d = data.n_rows
     out: dict[str, tuple[float, np.ndarray]] = {}
