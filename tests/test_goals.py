@@ -141,11 +141,10 @@ def test_median_corner_error_rgb(cases):
     assert np.median(errs) <= 0.03, np.median(errs)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 3 goal IR (320x240) median corner error <= 0.05 px: measured on the default synth "
-    "(with its IR noise) 0.0500 / 0.055 / 0.0452 px on seeds 0 / 1 / 2, pooled 0.0501-0.0503 px; "
-    "noise-limited (docs/detection.md); the lead decides: detector or synth noise"))
 def test_median_corner_error_ir_320x240(cases):
+    """Issue 3: median IR corner error <= 0.05 px at 320x240, pooled over the three seeds
+    (measured 0.0483 px: 0.0483 / 0.0537 / 0.0441 per seed; the synth IR is shot-noise
+    limited, docs/detection.md)."""
     errs = [np.median(np.concatenate(cases[f"seed{s}"].corner_errors("ir")[1])) for s in SEEDS]
     pooled = np.median(np.concatenate([e for s in SEEDS for e in cases[f"seed{s}"].corner_errors("ir")[1]]))
     assert pooled <= 0.05, (pooled, errs)

@@ -27,10 +27,14 @@ SETS: dict[str, tuple[list[str], list[str]]] = {
     "digua-tof-rgb": (
         ["stereo", "--board", "checkerboard:11x8:30"],
         ["rms_px>+10%", "mean_px>+10%", "proj_cov_px>0.3", "t_mm>1.5", "r_deg>0.16"]),
-    # 100x100 ToF IR alone, 20 corners a view, near fronto-parallel: ill-determined focal
-    # length (SE 24 px), so the gate is the reprojection error and the covered projection
+    # 100x100 ToF IR alone, 20 corners a view, near fronto-parallel: with k1 k2 p1 p2 and
+    # fx != fy free the solve crawls along a flat valley toward parallel board planes
+    # (measured: 1700 LM iterations, then "degenerate geometry"), so the model is reduced
+    # to what such views determine (fx = fy, k1 k2); focal length SE still ~8 px, so the
+    # gate is the reprojection error and the covered projection
     "poveryang-tof100": (
-        ["single", "--camera", "tof", "--board", "checkerboard:5x4:40", "--fix-k3"],
+        ["single", "--camera", "tof", "--board", "checkerboard:5x4:40", "--fix-k3",
+         "--fix-tangential", "--fix-aspect"],
         ["rms_px>+10%", "mean_px>+10%", "proj_cov_px>0.3"]),
     # PrimeSense colour + registered depth, square assumed 28 mm (SOURCE.md): depth model
     # from the board planes (scale SE 0.0012, offset SE 0.36 mm, t SE 0.3 / 0.25 / 0.8 mm)

@@ -41,10 +41,14 @@ FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
+GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
+HALF_FIRST_SIDE = 1200            # images with a longer side from this (up to FAST_LARGE) try 0.5x first
 WINDOW_FRACTION = 0.8             # refinement window radius / nearest-corner spacing
 WINDOW_MAX_PX = 15.0              # ... capped (grown to 5 sigma for blurred images)
 WINDOW_SHAPE = "auto"             # "disc", "block" (the 2x2-square block), "auto": block for IR
 WEIGHT_POWER = 1.0               # window weights (1 - r^2/R^2)^p
+BLOCK_MARGIN_SIGMA = 2.5         # block windows stay this many fitted sigma from the next edges
+BLOCK_WEIGHT_POWER = 0.25        # block weights ((1 - a^2)(1 - b^2))^(p/2): nearly flat (docs/detection.md)
 
 
 # --- image preparation ------------------------------------------------------------------
@@ -196,6 +200,10 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
         return [("sb", "lcn", 1.0), ("sb", "stretch", 1.0), ("sb", "lcn", 2.0), ("sb", "stretch", 2.0),
                 ("sb", "lcn2", 1.0), ("classic", "stretch", 2.0), ("classic", "stretch", 1.0)]
     out = [("sb", "stretch", 1.0), ("sb", "lcn", 1.0), ("sb", "lcn2", 1.0)]
+    if max(w, h) >= HALF_FIRST_SIDE:
+        # SB at half size is 5x faster (1280x960: 0.023 vs 0.114 s, 60/60 found on the
+        # default synth); the refinement runs on the full-resolution pixels anyway
+        out.insert(0, ("sb", "stretch", 0.5))
     if w <= 640:
         out += [("sb", "stretch", float(RGB_SMALL_UPSAMPLE)), ("classic", "stretch", float(RGB_SMALL_UPSAMPLE))]
     return out + [("classic", "stretch", 1.0), ("classic", "lcn", 1.0)]
@@ -381,6 +389,74 @@ def _spacing(points: np.ndarray, cols: int, rows: int) -> np.ndarray:
     return d.ravel()
 
 
+def _grid_predictions(G: np.ndarray) -> np.ndarray:
+    """(rows, cols, 2) grid -> (rows, cols, 8, 2) predictions of each point from its row and
+    column neighbours (midpoints of the two neighbours, linear extrapolation from either
+    side); NaN where the neighbours do not exist."""
+    rows, cols = G.shape[:2]
+    P = np.full((rows, cols, 8, 2), np.nan)
+    for k, axis in enumerate((1, 0)):
+        A = np.moveaxis(G, axis, 0)           # (n, m, 2): along the axis first
+        Q = np.moveaxis(P, axis, 0)
+        Q[1:-1, :, 4 * k] = 0.5 * (A[:-2] + A[2:])
+        Q[2:, :, 4 * k + 1] = 2.0 * A[1:-1] - A[:-2]
+        Q[:-2, :, 4 * k + 2] = 2.0 * A[1:-1] - A[2:]
+        # the third slot of each axis repeats the midpoint (two votes for the most reliable)
+        Q[1:-1, :, 4 * k + 3] = Q[1:-1, :, 4 * k]
+    return P
+
+
+def _grid_residual(G: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols, 2) grid -> ((rows, cols) distance of each point to the median of its
+    neighbours' predictions in units of ``spacing`` (0 where there is none), predictions)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices
+        pred = np.nanmedian(_grid_predictions(G), axis=2)
+    d = np.linalg.norm(G - pred, axis=2) / spacing
+    return np.where(np.isfinite(d), d, 0.0), pred
+
+
+def _off_grid_limit(d: np.ndarray, frac: float) -> float:
+    """Residual (spacing units) above which a point is off the grid: ``frac``, or 4x the
+    grid's median residual where lens distortion bends the rows (small wide-angle ToF)."""
+    return max(frac, 4.0 * float(np.median(d)))
+
+
+def repair_outliers(points: np.ndarray, cols: int, rows: int, *, frac: float | None = None,
+                    min_px: float = 0.0, max_repairs: int | None = None) -> tuple[np.ndarray, int]:
+    """Replace grid points that disagree with their neighbours by the neighbours' prediction.
+
+    A grid detector now and then returns one corner several px off (seen: SB at half size,
+    6 px on a 25 px grid); the refinement, started there, finds the wrong place or fails.
+    A point farther than ``frac`` x its spacing from the median of its neighbours'
+    predictions (:func:`_grid_predictions`) -- and farther than ``min_px`` -- is replaced,
+    worst first, at most
+    ``max_repairs`` (default a quarter of the points) times. A good point replaced by the
+    prediction (which is within a fraction of the spacing) is harmless: the refinement
+    that follows converges to the corner from there.
+    Returns (points (N, 2), number of points replaced).
+    """
+    frac = GRID_RESIDUAL_FRAC if frac is None else frac
+    G = np.asarray(points, float).reshape(rows, cols, 2).copy()
+    if rows < 3 and cols < 3:
+        return G.reshape(-1, 2), 0
+    sp = _spacing(G.reshape(-1, 2), cols, rows).reshape(rows, cols)
+    n_max = max(1, (rows * cols) // 4) if max_repairs is None else max_repairs
+    fixed = np.zeros((rows, cols), bool)
+    for _ in range(n_max):
+        d, pred = _grid_residual(G, float(np.median(sp)))
+        lim = max(_off_grid_limit(d, frac), min_px / float(np.median(sp)))
+        d = np.where(~fixed, d, 0.0)
+        r, c = np.unravel_index(int(np.argmax(d)), d.shape)
+        if d[r, c] <= lim:
+            break
+        G[r, c] = pred[r, c]
+        fixed[r, c] = True
+    return G.reshape(-1, 2), int(fixed.sum())
+
+
 def _neighbour_steps(points: np.ndarray, cols: int, rows: int) -> np.ndarray:
     """(N, 4, 2) vectors to the +row, -row, +column, -column neighbours (mirrored at the
     grid border, where the outer squares of the checker area still surround the corner)."""
@@ -463,12 +539,23 @@ def _block_weights(ex, ey, Minv, n_u, n_v, sin_uv, side_len, sigma, r2, cap):
     lb = np.where(b0 >= 0, side_len[:, 2:3], side_len[:, 3:4]) / n_v[:, None]
     a, b = a0 / la, b0 / lb
     # keep 2.5 sigma from the neighbouring (parallel) lines: their distance is side * sin
-    ma = 2.5 * sigma[:, None] / (np.where(a0 >= 0, side_len[:, :1], side_len[:, 1:2]) * sin_uv[:, None])
-    mb = 2.5 * sigma[:, None] / (np.where(b0 >= 0, side_len[:, 2:3], side_len[:, 3:4]) * sin_uv[:, None])
+    ma = BLOCK_MARGIN_SIGMA * sigma[:, None] / (np.where(a0 >= 0, side_len[:, :1], side_len[:, 1:2]) * sin_uv[:, None])
+    mb = BLOCK_MARGIN_SIGMA * sigma[:, None] / (np.where(b0 >= 0, side_len[:, 2:3], side_len[:, 3:4]) * sin_uv[:, None])
     A, B = np.clip(1.0 - ma, 0.2, None), np.clip(1.0 - mb, 0.2, None)
-    w = (np.clip(1.0 - (a / A) ** 2, 0.0, None) * np.clip(1.0 - (b / B) ** 2, 0.0, None)) ** (0.5 * WEIGHT_POWER)
+    w = (np.clip(1.0 - (a / A) ** 2, 0.0, None) * np.clip(1.0 - (b / B) ** 2, 0.0, None)) ** (0.5 * BLOCK_WEIGHT_POWER)
     disc = np.clip((cap[:, None] ** 2 - r2) / (0.36 * cap[:, None] ** 2), 0.0, 1.0)
     return w * disc
+
+
+def _compact(Wt: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Drop the zero-weight pixels of (K, P) window arrays: each row keeps its weighted
+    pixels first (stable order), padded with zero-weight ones to the largest count."""
+    nz = Wt > 0
+    n = max(int(nz.sum(1).max()), 1)
+    if n >= Wt.shape[1] - 8:
+        return (Wt, *arrays)
+    order = np.argsort(~nz, axis=1, kind="stable")[:, :n]
+    return (np.take_along_axis(Wt, order, 1), *(np.take_along_axis(a, order, 1) for a in arrays))
 
 
 def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, col_dir: np.ndarray,
@@ -545,6 +632,8 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
             scale = 1.4826 * np.median(np.abs(rp) + np.where(Wt > 0, 0.0, np.inf), axis=1, keepdims=True)
             scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.inf)
             Wt = Wt / (1.0 + (rp / (3.0 * scale)) ** 2)
+        # only the pixels some window weights: (K, P) -> (K, P') with P' the largest count
+        Wt, X, Y, I, dx, dy = _compact(Wt, X, Y, I, dx, dy)
         P = np.zeros((K, _NP))
         P[:, 0:2], P[:, 2], P[:, 3], P[:, 4] = c, th1, th2, ls
         _, J = _saddle_model(P, X, Y, dx, dy, True)
@@ -556,26 +645,32 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         res = I - M
         cost = np.sum(Wt * res * res, axis=1)
         lam = np.full(K, 1e-3)
+        act = np.arange(K)  # corners still moving (a corner whose step is < 1e-4 px stops)
+        log_rad = np.log(np.maximum(rad, 1.0))
         for _ in range(iterations if pass_ == 0 else max(3, iterations // 2)):
-            H, g = _normal_eq(J, Wt, res)
+            Wa, Xa, Ya, dxa, dya = Wt[act], X[act], Y[act], dx[act], dy[act]
+            H, g = _normal_eq(J[act], Wa, res[act])
             D = np.einsum("kii->ki", H)
-            Hd = H + (lam[:, None] * (D + 1e-12 * D.max(1, keepdims=True) + 1e-300))[:, :, None] * eye
+            la = lam[act]
+            Hd = H + (la[:, None] * (D + 1e-12 * D.max(1, keepdims=True) + 1e-300))[:, :, None] * eye
             try:
                 delta = np.linalg.solve(Hd, g[..., None])[..., 0]
             except np.linalg.LinAlgError:
                 break
             delta[~np.isfinite(delta).all(1)] = 0.0
-            Pn = P + delta
+            Pn = P[act] + delta
             # edge blur bounded: below ~0.25 px the position gradient vanishes (sharpened
             # images), above the window it is meaningless
-            Pn[:, 4] = np.clip(Pn[:, 4], LOG_SIGMA_MIN, np.log(np.maximum(rad, 1.0)))
-            Mn, Jn = _saddle_model(Pn, X, Y, dx, dy, True)
-            rn = I - Mn
-            cn = np.sum(Wt * rn * rn, axis=1)
-            better = np.isfinite(cn) & (cn < cost)
-            P[better], J[better], res[better], cost[better] = Pn[better], Jn[better], rn[better], cn[better]
-            lam = np.where(better, lam * 0.3, lam * 10.0)
-            if np.all(np.abs(delta[:, :2]).max(1) < 1e-4):
+            Pn[:, 4] = np.clip(Pn[:, 4], LOG_SIGMA_MIN, log_rad[act])
+            Mn, Jn = _saddle_model(Pn, Xa, Ya, dxa, dya, True)
+            rn = I[act] - Mn
+            cn = np.sum(Wa * rn * rn, axis=1)
+            better = np.isfinite(cn) & (cn < cost[act])
+            b = act[better]
+            P[b], J[b], res[b], cost[b] = Pn[better], Jn[better], rn[better], cn[better]
+            lam[act] = np.where(better, la * 0.3, la * 10.0)
+            act = act[~(np.abs(delta[:, :2]).max(1) < 1e-4)]
+            if act.size == 0:
                 break
         sigma = np.exp(P[:, 4])
         moved = np.linalg.norm(P[:, :2] - p0, axis=1)
@@ -697,6 +792,12 @@ def detect_checkerboard(
     flags: list[str] = []
     quality: dict[str, Any] = {"method": method, "scale": scale, "prep": prep, "order": order}
     if refine == "saddle":
+        found_at = corners
+        # a detector corner is off by up to ~0.5 px at the scale it ran at: repair only
+        # clear outliers, 4x that
+        corners, n_rep = repair_outliers(corners, board.cols, board.rows, min_px=2.0 / scale)
+        if n_rep:
+            quality["repaired"] = n_rep
         sp = _spacing(corners, board.cols, board.rows)
         rad = _window_radius(sp)
         if np.median(rad) >= 2.5:
@@ -718,9 +819,12 @@ def detect_checkerboard(
             moved = np.linalg.norm(refined - corners, axis=1)
             # (SB without ACCURACY is off by up to ~0.5 px at the scale it ran at)
             floor = 0.75 / scale
-            slid = ok & (moved > max(floor, 5.0 * float(np.median(moved[ok])) if ok.any() else floor))
+            far = moved > max(floor, 5.0 * float(np.median(moved[ok])) if ok.any() else floor)
+            # ... unless it agrees with its refined neighbours (then the detector's was off)
+            d_ref = _grid_residual(refined.reshape(board.rows, board.cols, 2), float(np.median(sp)))[0].ravel()
+            slid = ok & far & (d_ref > _off_grid_limit(d_ref, GRID_RESIDUAL_FRAC))
             if slid.any():
-                refined[slid] = corners[slid]
+                refined[slid] = found_at[slid]
                 ok = ok & ~slid
                 flags.append(f"{int(slid.sum())} refined corners moved far from the detector's; its estimate kept")
             quality["refine_failed"] = int((~ok).sum())

@@ -359,7 +359,9 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
                              max_iterations=max_iterations)
         if not res.converged:
             raise SolveError(f"calibration did not converge after {res.n_iterations} iterations "
-                             f"(last cost {res.cost:.6g})")
+                             f"(last cost {res.cost:.6g}): the views may not determine every "
+                             "parameter (near-parallel boards, few corners); tilt the board more "
+                             "or hold parameters (--fix-k3, --fix-tangential, --fix-aspect)")
         for i, x in zip(active, res.x_locals):
             poses[i] = x
         return res
