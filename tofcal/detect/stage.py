@@ -239,7 +239,8 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
     cameras : subset of ``("rgb", "ir", "depth")`` (default: all the board kind allows).
     cache : path of a previous detections.json to reuse (unchanged images are not
         detected again); the caller saves the result (DetectionSet.save).
-    jobs : worker processes (default os.cpu_count(); 1 runs in this process).
+    jobs : processes detecting at once (default os.cpu_count()): this one and jobs - 1
+        spawned workers; 1 runs everything in this process.
     progress : a rich progress bar on stderr.
     upsample, fast_large, refine : passed to the checkerboard detector.
     Returns a DetectionSet in view order, one Detection per file.
