@@ -33,7 +33,9 @@ class StereoView:
 
     rgb_ids / tof_ids : (N,) int indices into ``Board.object_points()``;
     rgb_px / tof_px : (N, 2) float detected px (OpenCV centres);
-    depth_mm : (h, w) float reported ToF depth, mm, NaN where invalid.
+    depth_mm : (h, w) float reported ToF depth, mm, NaN where invalid; or
+    depth_path (+ depth_unit_mm): the depth image, read when the solve needs it (the
+    capture set's views are streamed: no depth map stays in memory, see :meth:`depth`).
     """
 
     view: str
@@ -42,16 +44,31 @@ class StereoView:
     tof_ids: np.ndarray | None = None
     tof_px: np.ndarray | None = None
     depth_mm: np.ndarray | None = None
+    depth_path: str | None = None
+    depth_unit_mm: float = 1.0
 
     def n(self, camera: str) -> int:
         ids = self.rgb_ids if camera == "rgb" else self.tof_ids
         return 0 if ids is None else int(len(ids))
 
+    @property
+    def has_depth(self) -> bool:
+        return self.depth_mm is not None or self.depth_path is not None
+
+    def depth(self) -> np.ndarray | None:
+        """(h, w) depth, mm (NaN invalid): the array given, or read from ``depth_path``."""
+        if self.depth_mm is not None or self.depth_path is None:
+            return self.depth_mm
+        from ..capture import read_depth
+
+        return read_depth(self.depth_path, unit_mm=self.depth_unit_mm)
+
 
 def stereo_views(capture_set, detections, *, use_depth: bool, exclude=()):
     """StereoViews from a capture set (tofcal.capture.CaptureSet) and its detections
-    (tofcal.detect.stage.DetectionSet): found RGB and IR corners, and the depth map (mm,
-    NaN invalid) where ``use_depth``. Views named in ``exclude`` are left out.
+    (tofcal.detect.stage.DetectionSet): found RGB and IR corners, and where ``use_depth``
+    the depth image's path (read, checked and dropped here; read again when the solve
+    extracts its depth samples). Views named in ``exclude`` are left out.
 
     Returns (views, rgb_size, tof_size, depth_shapes): the image sizes (width, height) the
     detections report (None when no view has one; the ToF size falls back to the depth
@@ -75,9 +92,10 @@ def stereo_views(capture_set, detections, *, use_depth: bool, exclude=()):
             sv.tof_ids, sv.tof_px = d.ids, d.points_px
             tof_size = tuple(d.image_size)
         if use_depth and v.depth is not None:
-            sv.depth_mm = read_depth(v.depth, unit_mm=capture_set.config.depth_unit_mm)
-            tof_size = tof_size or (sv.depth_mm.shape[1], sv.depth_mm.shape[0])
-            depth_shapes[v.depth] = sv.depth_mm.shape
+            shape = read_depth(v.depth, unit_mm=capture_set.config.depth_unit_mm).shape
+            sv.depth_path, sv.depth_unit_mm = str(v.depth), float(capture_set.config.depth_unit_mm)
+            tof_size = tof_size or (shape[1], shape[0])
+            depth_shapes[v.depth] = shape
         views.append(sv)
     return views, rgb_size, tof_size, depth_shapes
 
@@ -269,7 +287,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
     excluded: dict[str, str] = {}
 
     has_ir = any(v.n("tof") >= min_points for v in views)
-    has_depth = any(v.depth_mm is not None for v in views)
+    has_depth = any(v.has_depth for v in views)
     depth_only = not has_ir
     if depth_only and not has_depth:
         raise SolveError("no IR detections with >= %d points and no depth maps: nothing ties the ToF "
@@ -286,7 +304,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
     for v in views:
         n_rgb, n_tof = v.n("rgb"), v.n("tof")
         if n_rgb >= min_points or n_tof >= min_points:
-            if depth_only and v.depth_mm is None:
+            if depth_only and not v.has_depth:
                 excluded[v.view] = "depth-only mode: no depth map"
                 continue
             if depth_only and n_rgb < min_points:
@@ -377,11 +395,11 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
         samples.clear()
         tof_cam = _camera(st.tof, tof_size, lens_model, "tof")
         for i, v in enumerate(used):
-            if v.depth_mm is None:
+            if not v.has_depth:
                 continue
             R_tb = st.R_e.T @ st.R_v[i]
             t_tb = st.R_e.T @ (st.t_v[i] - st.t_e)
-            s = extract_depth_samples(v.depth_mm, board, tof_cam, R_tb, t_tb, depth_kind=depth_kind,
+            s = extract_depth_samples(v.depth(), board, tof_cam, R_tb, t_tb, depth_kind=depth_kind,
                                       view=v.view, max_samples=depth_samples, erode_px=erode_px,
                                       rng=rng)
             samples[v.view] = s
