@@ -31,10 +31,6 @@ STEREO_METHODS = {
 OPENCV_VARIANTS = ("opencv", "opencv_flags")
 SINGLE_METHODS = {"tofcal": "tofcal calibrate_single", "opencv": "cv2.calibrateCamera",
                   "mrcal": "mrcal.optimize"}
-#: metrics of a compare_to_truth dict, flattened: name -> how to read it
-METRICS = ("t_err_mm", "r_err_deg", "depth_err_mm", "tof_fx_pct", "tof_fy_pct", "tof_cx_px", "tof_cy_px",
-           "tof_pp_px", "rgb_fx_pct", "rgb_fy_pct", "rgb_cx_px", "rgb_cy_px", "rgb_pp_px",
-           "tof_proj_max_px", "rgb_proj_max_px")
 
 
 def flatten_errors(cmp: dict[str, Any]) -> dict[str, float]:
@@ -49,6 +45,8 @@ def flatten_errors(cmp: dict[str, Any]) -> dict[str, float]:
             out[f"{cam}_{k}_signed"] = float(e[k])
         out[f"{cam}_pp_px"] = float(np.hypot(e["cx_px"], e["cy_px"]))
         out[f"{cam}_proj_max_px"] = float(e["proj_max_px"])
+        if "proj_cov_max_px" in e:
+            out[f"{cam}_proj_cov_max_px"] = float(e["proj_cov_max_px"])
     if "t_err_xyz_mm" in cmp:
         for a, v in zip("xyz", cmp["t_err_xyz_mm"]):
             out[f"t_err_{a}_mm_signed"] = float(v)

@@ -29,6 +29,10 @@ def test_demo_recovers_the_rig(demo_dir):
     assert cmp["t_err_mm"] < 1.0 and cmp["r_err_deg"] < 0.1
     assert abs(cmp["cameras"]["tof"]["fx_pct"]) < 0.2
     assert cmp["depth_err_mm"] < 3.0
+    for cam in ("rgb", "tof"):  # inside the region the board covered the models agree
+        e = cmp["cameras"][cam]
+        assert e["proj_cov_max_px"] < 0.3, (cam, e)
+        assert e["proj_cov_max_px"] <= e["proj_max_px"] + 1e-9, (cam, e)
 
 
 def test_demo_refuses_a_foreign_folder(tmp_path, run_cli):

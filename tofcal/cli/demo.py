@@ -101,13 +101,20 @@ def _print_summary(results: dict) -> None:
     for cam, e in cmp["cameras"].items():
         t.add_row(f"{cam} fx / fy", f"{e['fx_pct']:+.4f} % / {e['fy_pct']:+.4f} %")
         t.add_row(f"{cam} cx / cy", f"{e['cx_px']:+.3f} px / {e['cy_px']:+.3f} px")
-        t.add_row(f"{cam} max projection difference", f"{e['proj_max_px']:.3f} px")
+        if "proj_cov_max_px" in e:
+            t.add_row(f"{cam} projection, max over board coverage", f"{e['proj_cov_max_px']:.3f} px")
+            t.add_row(f"{cam} projection, max over whole image *", f"{e['proj_max_px']:.3f} px")
+        else:
+            t.add_row(f"{cam} projection, max over whole image", f"{e['proj_max_px']:.3f} px")
     if "t_err_mm" in cmp:
         t.add_row("ToF->RGB translation", f"{cmp['t_err_mm']:.3f} mm")
         t.add_row("ToF->RGB rotation", f"{cmp['r_err_deg']:.4f} deg")
     if "depth_err_mm" in cmp:
         t.add_row("depth correction, worst 0.5-2.5 m", f"{cmp['depth_err_mm']:.3f} mm")
     out.print(t)
+    if any("proj_cov_max_px" in e for e in cmp["cameras"].values()):
+        out.print("* beyond the board's coverage the lens distortion is extrapolated: corners the board "
+                  "never reached are not calibrated (capture-check's coverage shows them)")
 
 
 def register(app: typer.Typer) -> None:

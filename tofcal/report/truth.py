@@ -14,8 +14,15 @@ from ..geometry import rotation_angle_deg
 from ..rig import DepthModel
 
 
-def camera_errors(est: dict[str, Any], true: dict[str, Any]) -> dict[str, float]:
-    """Intrinsics errors: fx, fy relative (%), cx, cy (px), and the max projection difference (px)."""
+def camera_errors(est: dict[str, Any], true: dict[str, Any], *,
+                  region_px: np.ndarray | None = None) -> dict[str, float]:
+    """Intrinsics errors: fx, fy relative (%), cx, cy (px), and the max projection difference
+    (px) over the whole image (``proj_max_px``) and, when ``region_px`` (the points where the
+    camera saw the board) is given, inside their convex hull (``proj_cov_max_px``). Outside the
+    covered region the distortion polynomial is extrapolated, so the whole-image figure is
+    dominated by the image corners the board never reached."""
+    from .baseline import projection_diff
+
     a = CameraModel.from_dict(est)
     b = CameraModel.from_dict(true)
     out = {
@@ -24,21 +31,10 @@ def camera_errors(est: dict[str, Any], true: dict[str, Any]) -> dict[str, float]
         "cx_px": a.cx - b.cx,
         "cy_px": a.cy - b.cy,
     }
-    out["proj_max_px"] = projection_difference_px(a, b)
+    out["proj_max_px"] = projection_diff(a, b)["max_px"]
+    if region_px is not None and len(region_px) >= 3:
+        out["proj_cov_max_px"] = projection_diff(a, b, region_px=region_px)["max_px"]
     return out
-
-
-def projection_difference_px(a: CameraModel, b: CameraModel, *, distance_mm: float = 1000.0,
-                             n: int = 24) -> float:
-    """Max pixel disagreement of two models over the image: unproject a grid with ``b`` at
-    ``distance_mm``, project with ``a`` (same camera frame; no fitted rotation)."""
-    from ..geometry import points_from_depth, project_points
-
-    w, h = b.image_size
-    u, v = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
-    px = np.column_stack([u.ravel(), v.ravel()])
-    P = points_from_depth(px, np.full(len(px), distance_mm), b)
-    return float(np.max(np.linalg.norm(project_points(P, a) - px, axis=1)))
 
 
 def depth_model_error_mm(est: dict[str, Any], true: dict[str, Any], *,
@@ -53,10 +49,13 @@ def depth_model_error_mm(est: dict[str, Any], true: dict[str, Any], *,
 
 def compare_to_truth(calib: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
     """Errors of a results dict against a truth dict, for every part both hold."""
+    from .baseline import coverage_points
+
     out: dict[str, Any] = {"cameras": {}}
     for name, cam in calib.get("cameras", {}).items():
         if name in truth.get("cameras", {}):
-            out["cameras"][name] = camera_errors(cam, truth["cameras"][name])
+            out["cameras"][name] = camera_errors(cam, truth["cameras"][name],
+                                                 region_px=coverage_points(calib, name))
     ext, text = calib.get("extrinsics", {}).get("tof_to_rgb"), truth.get("extrinsics", {}).get("tof_to_rgb")
     if ext and text:
         out["t_err_mm"] = float(np.linalg.norm(np.subtract(ext["t_mm"], text["t_mm"])))
