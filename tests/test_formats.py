@@ -478,33 +478,24 @@ def test_never_replaces_without_force(tmp_path, fmt, name):
     assert export(d, fmt, tmp_path / name, force=True) == paths
 
 
-def test_unknown_layouts_say_what_is_missing(tmp_path):
-    (tmp_path / "a.yaml").write_text("foo: 1\nbar: [1, 2]\n")
-    with pytest.raises(InputError, match=r"a\.yaml: unknown layout: no field 'camera_matrix'"):
-        load_any(tmp_path / "a.yaml")
-    (tmp_path / "b.json").write_text('{"camera_matrix": [[1, 0, 0], [0, 1, 0]]}')
-    with pytest.raises(InputError, match=r"b\.json: field 'camera_matrix' must have 9 values"):
-        load_any(tmp_path / "b.json")
-    (tmp_path / "c.json").write_text('{"schema": "tofcal.results", "schema_version": 1, "kind": "single"}')
-    with pytest.raises(InputError, match=r"c\.json: missing field 'cameras'"):
-        load_any(tmp_path / "c.json")
-    (tmp_path / "d.json").write_text('{"schema": "tofcal.res')
-    with pytest.raises(InputError, match=r"d\.json: not valid JSON"):
-        load_any(tmp_path / "d.json")
-    (tmp_path / "k.yaml").write_text("cam0:\n  camera_model: pinhole\n  intrinsics: [1, 2, 3, 4]\n")
-    with pytest.raises(InputError, match=r"k\.yaml: missing field 'cam0.resolution'"):
-        load_any(tmp_path / "k.yaml")
-    (tmp_path / "r.yaml").write_text("image_width: 10\ndistortion_model: plumb_bob\n")
-    with pytest.raises(InputError, match=r"r\.yaml: missing field 'camera_matrix'"):
-        load_any(tmp_path / "r.yaml")
-    (tmp_path / "e.yaml").write_text("a: [1, 2\n")
-    with pytest.raises(InputError, match=r"e\.yaml: not valid YAML"):
-        load_any(tmp_path / "e.yaml")
-    (tmp_path / "m.cameramodel").write_text("{ 'lensmodel': 'LENSMODEL_OPENCV5' }\n")
-    with pytest.raises(InputError, match=r"m\.cameramodel: not a readable mrcal"):
-        load_any(tmp_path / "m.cameramodel")
-    with pytest.raises(InputError, match=r"nothere\.yaml: no such file"):
-        load_any(tmp_path / "nothere.yaml")
+@pytest.mark.parametrize("name,text,message", [
+    ("a.yaml", "foo: 1\nbar: [1, 2]\n", r"a\.yaml: unknown layout: no field 'camera_matrix'"),
+    ("b.json", '{"camera_matrix": [[1, 0, 0], [0, 1, 0]]}', r"b\.json: field 'camera_matrix' must have 9 values"),
+    ("c.json", '{"schema": "tofcal.results", "schema_version": 1, "kind": "single"}',
+     r"c\.json: missing field 'cameras'"),
+    ("d.json", '{"schema": "tofcal.res', r"d\.json: not valid JSON"),
+    ("k.yaml", "cam0:\n  camera_model: pinhole\n  intrinsics: [1, 2, 3, 4]\n",
+     r"k\.yaml: missing field 'cam0.resolution'"),
+    ("r.yaml", "image_width: 10\ndistortion_model: plumb_bob\n", r"r\.yaml: missing field 'camera_matrix'"),
+    ("e.yaml", "a: [1, 2\n", r"e\.yaml: not valid YAML"),
+    ("m.cameramodel", "{ 'lensmodel': 'LENSMODEL_OPENCV5' }\n", r"m\.cameramodel: not a readable mrcal"),
+    ("nothere.yaml", None, r"nothere\.yaml: no such file"),
+])
+def test_unknown_layouts_say_what_is_missing(tmp_path, name, text, message):
+    if text is not None:
+        (tmp_path / name).write_text(text)
+    with pytest.raises(InputError, match=message):
+        load_any(tmp_path / name)
 
 
 def test_load_camera_for_priors(tmp_path):
