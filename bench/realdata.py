@@ -111,7 +111,7 @@ def _cam_summary(r: dict[str, Any]) -> dict[str, Any]:
 def _agreement(cams: dict[str, dict[str, Any]], ref: str = "tofcal") -> dict[str, Any]:
     """Projection difference (px, max over the image) of every method against ``ref``."""
     from tofcal.camera import CameraModel
-    from tofcal.report.truth import projection_difference_px
+    from tofcal.report.baseline import projection_diff
 
     if not cams.get(ref, {}).get("ok"):
         return {}
@@ -119,7 +119,7 @@ def _agreement(cams: dict[str, dict[str, Any]], ref: str = "tofcal") -> dict[str
     out = {}
     for m, r in cams.items():
         if m != ref and r.get("ok"):
-            out[m] = projection_difference_px(CameraModel.from_dict(r["camera"]), a)
+            out[m] = projection_diff(CameraModel.from_dict(r["camera"]), a)["max_px"]
     return out
 
 

@@ -170,3 +170,18 @@ def test_reference_numbers_are_read_from_the_source_text():
     assert ref["bouguet_fc"] == [657.46, 657.94] and ref["bouguet_fc_3sigma"] == [0.3182, 0.3405]
     assert ref["sb_found"] == [20, 20] and ref["classic_found"] == [12, 20]
     assert ref["bouguet_kc"] is None  # not in the text: missing, never filled in
+
+
+def test_method_agreement_on_real_sets_is_a_projection_difference():
+    """bench.realdata._agreement: each method's camera against tofcal's, max px over the image."""
+    from bench.realdata import _agreement
+
+    def cam(cx):
+        return {"ok": True, "camera": {"K": [[500, 0, cx], [0, 500, 240], [0, 0, 1]],
+                                       "dist": [0, 0, 0, 0, 0], "image_size": [640, 480]}}
+
+    got = _agreement({"tofcal": cam(320.0), "opencv": cam(320.5), "mrcal": cam(320.0),
+                      "broken": {"ok": False}})
+    assert set(got) == {"opencv", "mrcal"}
+    assert got["opencv"] == pytest.approx(0.5, abs=1e-6) and got["mrcal"] < 1e-9
+    assert _agreement({"tofcal": {"ok": False}, "opencv": cam(320.0)}) == {}
