@@ -48,6 +48,33 @@ def test_error_conventions_from_residuals():
     assert not s["notes"]
 
 
+def test_rejected_corners_stay_out_of_the_errors():
+    """Corners the solve rejected (inlier false) are not in rms/mean/max nor per-view stats,
+    so the report agrees with the calibration (and a gate against its own export passes)."""
+    d = make_results("single")
+    e0 = d["residuals"]["rgb"][0]
+    n = len(e0["residuals_px"])
+    e0["residuals_px"] = [[5.0, -4.0]] + e0["residuals_px"][1:]  # a 6.4 px corner, rejected
+    e0["inlier"] = [False] + [True] * (n - 1)
+    clean = np.asarray(e0["residuals_px"][1:])
+    d["cameras"]["rgb"]["per_view"][0].update(n_points=n - 1, n_rejected=1,
+                                               rms_px=float(np.sqrt(np.mean(np.sum(clean ** 2, 1)))))
+    s = summarize(d)
+    excl = {p["view"] for p in d["cameras"]["rgb"]["per_view"] if p["excluded"]}
+    assert e0["view"] not in excl
+    r = np.concatenate([clean] + [np.asarray(e["residuals_px"]) for e in d["residuals"]["rgb"][1:]
+                                  if e["view"] not in excl])
+    e = np.hypot(r[:, 0], r[:, 1])
+    got = s["cameras"]["rgb"]["errors"]
+    assert got["n_points"] == len(r)
+    assert got["max_px"] == pytest.approx(e.max(), rel=1e-12) and got["max_px"] < 1.0
+    assert got["rms_px"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    row = s["cameras"]["rgb"]["per_view"][0]
+    assert row["n_rejected"] == 1 and row["max_px"] < 1.0
+    t = next(t for t in report_tables(s) if t.key == "per_view_rgb")
+    assert t.rows[0][-1] == "used, 1 corner(s) rejected"
+
+
 def test_errors_without_residuals_pool_per_view():
     d = make_results("single", residuals=False)
     s = summarize(d)

@@ -204,6 +204,12 @@ def residual_scatter(results: dict[str, Any], camera: str) -> bytes:
         ax.plot(r[:, 0], r[:, 1], linestyle="none", marker="o", markersize=3.0, markeredgewidth=0,
                 color=cmap(i % 20), label=e["view"] if len(res) <= 12 else None)
     lim = float(np.nanmax(np.abs(allr))) * 1.1 if len(allr) else 1.0
+    rej = np.concatenate([e["rejected_residuals_px"] for e in res])
+    rej = rej[np.all(np.isfinite(rej), axis=1)]
+    if len(rej):  # the corners the solve rejected, grey; the axes stretch for them up to 3x
+        ax.plot(rej[:, 0], rej[:, 1], linestyle="none", marker="x", markersize=4.0, color="#888",
+                label="rejected" if len(res) <= 12 else None)
+        lim = min(max(lim, float(np.max(np.abs(rej))) * 1.1), 3 * lim)
     ax.set_xlim(-lim, lim)
     ax.set_ylim(lim, -lim)
     ax.set_aspect("equal")
@@ -211,7 +217,8 @@ def residual_scatter(results: dict[str, Any], camera: str) -> bytes:
     ax.axvline(0, color="#999", linewidth=0.5)
     ax.set_xlabel("x residual (px)")
     ax.set_ylabel("y residual (px)")
-    ax.set_title(f"{camera}: residuals of {len(allr)} points")
+    ax.set_title(f"{camera}: residuals of {len(allr)} points"
+                 + (f" ({len(rej)} rejected: grey x)" if len(rej) else ""))
     if len(res) <= 12:
         ax.legend(fontsize=6, markerscale=2, loc="upper right")
     return _png(fig)

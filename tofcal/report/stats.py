@@ -37,11 +37,14 @@ def error_stats(residuals_px: np.ndarray) -> dict[str, Any]:
 
 
 def per_view_entry(view: str, residuals_px: np.ndarray, *, excluded: bool = False,
-                   reason: str = "") -> dict[str, Any]:
-    """One row of a camera's ``per_view`` list in the results file."""
+                   reason: str = "", n_rejected: int = 0) -> dict[str, Any]:
+    """One row of a camera's ``per_view`` list in the results file: errors over the points the
+    solve used (``n_points``); ``n_rejected`` corners of the view were rejected as outliers."""
     s = error_stats(residuals_px)
     d = {"view": view, "rms_px": s["rms_px"], "mean_px": s["mean_px"],
          "n_points": s["n_points"], "excluded": bool(excluded)}
+    if n_rejected:
+        d["n_rejected"] = int(n_rejected)
     if reason:
         d["reason"] = reason
     return d
@@ -75,10 +78,16 @@ def _excluded_views(cam: dict[str, Any]) -> dict[str, str]:
 
 def camera_residuals(results: dict[str, Any], camera: str, *, include_excluded: bool = False
                      ) -> list[dict[str, Any]]:
-    """The ``residuals.<camera>`` entries as arrays: [{"view", "points_px" (N,2), "residuals_px" (N,2)}].
+    """The ``residuals.<camera>`` entries as arrays: [{"view", "points_px" (N,2),
+    "residuals_px" (N,2), "rejected_points_px" (M,2), "rejected_residuals_px" (M,2)}].
 
-    Entries of views the camera's ``per_view`` marks excluded are dropped unless
-    ``include_excluded``. Missing section: empty list.
+    The points the solve used are in ``points_px`` / ``residuals_px``; the corners it rejected
+    as outliers (``inlier`` false in the file) are in the ``rejected_*`` arrays, so every
+    statistic computed from ``residuals_px`` is the calibration's own (OpenCV's RMS over the
+    points it fitted). Views the camera's ``per_view`` marks excluded are dropped unless
+    ``include_excluded``; their points were all left out of the solve, so all of them are
+    returned as ``points_px`` (the residuals of a pose fitted with the final camera).
+    Missing section: empty list.
     """
     entries = (results.get("residuals") or {}).get(camera) or []
     excl = _excluded_views(results.get("cameras", {}).get(camera, {}))
@@ -91,7 +100,11 @@ def camera_residuals(results: dict[str, Any], camera: str, *, include_excluded: 
         p = np.asarray(e.get("points_px", np.full_like(r, np.nan)), float).reshape(-1, 2)
         if len(p) != len(r):
             p = np.full_like(r, np.nan)
-        out.append({"view": view, "points_px": p, "residuals_px": r})
+        inl = np.asarray(e.get("inlier", np.ones(len(r), bool)), bool).reshape(-1)
+        if len(inl) != len(r) or view in excl:
+            inl = np.ones(len(r), bool)
+        out.append({"view": view, "points_px": p[inl], "residuals_px": r[inl],
+                    "rejected_points_px": p[~inl], "rejected_residuals_px": r[~inl]})
     return out
 
 
@@ -157,6 +170,9 @@ def per_view_table(results: dict[str, Any], camera: str) -> list[dict[str, Any]]
                "mean_px": _f(p.get("mean_px")), "n_points": int(p.get("n_points", 0) or 0),
                "excluded": bool(p.get("excluded", False)), "reason": str(p.get("reason", "") or "")}
         e = by_view.get(row["view"])
+        n_rej = int(p.get("n_rejected", 0) or 0) or (len(e["rejected_residuals_px"]) if e is not None else 0)
+        if n_rej and not row["excluded"]:
+            row["n_rejected"] = n_rej
         if e is not None and len(e["residuals_px"]):
             s = error_stats(e["residuals_px"])
             row["median_px"], row["max_px"] = s["median_px"], s["max_px"]

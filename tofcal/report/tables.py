@@ -99,7 +99,8 @@ def per_view_tables(summary: dict[str, Any]) -> list[Table]:
         t = Table(f"per_view_{name}", f"Per view: {name}",
                   ["view", "rms px", "mean px", "median px", "max px", "points", "status"])
         for r in cam["per_view"]:
-            status = f"EXCLUDED: {r['reason'] or 'excluded'}" if r["excluded"] else "used"
+            status = (f"EXCLUDED: {r['reason'] or 'excluded'}" if r["excluded"] else
+                      f"used, {r['n_rejected']} corner(s) rejected" if r.get("n_rejected") else "used")
             t.add([r["view"], fmt(r["rms_px"]), fmt(r["mean_px"]), fmt(r.get("median_px")),
                    fmt(r.get("max_px")), str(r["n_points"]), status], "bad" if r["excluded"] else "")
         out.append(t)

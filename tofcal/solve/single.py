@@ -454,7 +454,7 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
             inliers.append(inl[i])
             used.append(True)
             pose_std.append(pose_std_active[i])
-            per_view.append(per_view_entry(v, final_res[i][inl[i]]))
+            per_view.append(per_view_entry(v, final_res[i][inl[i]], n_rejected=int((~inl[i]).sum())))
         else:
             used.append(False)
             pose_std.append(None)
