@@ -96,6 +96,25 @@ def test_unevaluable_gate_fails_never_passes():
     assert "baseline" in r[0]["note"] and "baseline" in r[1]["note"]
 
 
+def test_a_mistyped_camera_or_a_metric_absent_from_both_fails():
+    """A typo in the camera name, or a figure neither file has, is never a pass."""
+    stereo = make_results()
+    r = evaluate_gates(["tfo.fx>0.01", "RGB.rms_px>+5%"], stereo, stereo)
+    assert [x["passed"] for x in r] == [False, False]
+    assert "no camera 'tfo' in our results (cameras: rgb, tof)" in r[0]["note"]
+    single = make_results("single", residuals=False)
+    r = evaluate_gates(["t_mm>100", "depth_scale>1"], single, single)
+    assert [x["passed"] for x in r] == [False, False]
+    # a gate over every camera skips one that has no such figure in either file
+    noir = json.loads(json.dumps(stereo))
+    del noir["cameras"]["tof"]["rms_px"], noir["cameras"]["tof"]["mean_px"]
+    noir["cameras"]["tof"]["per_view"], noir["residuals"]["tof"] = [], []
+    r = {x["metric"]: x for x in evaluate_gates(["rms_px>+5%"], noir, noir)}
+    assert r["rgb.rms_px"]["passed"] and r["tof.rms_px"]["passed"]
+    assert "not applicable" in r["tof.rms_px"]["note"]
+    assert not evaluate_gates(["tof.rms_px>+5%"], noir, noir)[0]["passed"]
+
+
 def test_gates_without_baseline_are_absolute():
     d = make_results()
     r = _by_metric(evaluate_gates(["rms_px>0.13", "depth_residual_mm>2"], d, None))

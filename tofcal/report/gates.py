@@ -201,12 +201,20 @@ def evaluate_gates(gates: list[Gate | str], ours: dict[str, Any], base: dict[str
                     r["note"] = "not computable"
                 out.append(r)
                 continue
+            if g.camera is not None and g.camera not in ours.get("cameras", {}):
+                have = ", ".join(ours.get("cameras", {})) or "none"
+                r["note"] = f"no camera {g.camera!r} in our results (cameras: {have})"
+                out.append(r)
+                continue
             a = _value(ours, g.metric, camera)
             b = _value(base, g.metric, camera) if base is not None else None
             r.update(ours=a, baseline=b)
             a_missing = a is None or not math.isfinite(a)
-            if a_missing and base is not None and (b is None or not math.isfinite(b)):
-                # e.g. the rms of a depth camera that has no IR observations, in both files
+            if (a_missing and g.camera is None and camera is not None and base is not None
+                    and (b is None or not math.isfinite(b))):
+                # a gate over every camera, on one that has no such figure in either file (e.g.
+                # the rms of a depth camera without IR observations); a gate that names its
+                # camera, or a global metric, fails when absent: a typo never passes
                 r.update(passed=True, note="absent in both results (not applicable)")
             elif a_missing:
                 r["note"] = "missing in our results"
