@@ -300,6 +300,20 @@ def test_refuses_non_empty_out_and_force_replaces(tmp_path):
     assert sorted(p.name for p in (tmp_path / "rgb").iterdir()) == ["0000.png"]
 
 
+def test_force_never_replaces_a_real_capture_set(tmp_path, run_cli):
+    """--force replaces an earlier synthetic set only: real captures (no truth.json) are kept."""
+    real = tmp_path / "real"
+    (real / "ir").mkdir(parents=True)
+    (real / "ir" / "0001.png").write_bytes(b"a real frame")
+    cfg = SynthConfig(n_views=1, rgb_size=(320, 240), tof_size=(160, 120), seed=1)
+    with pytest.raises(InputError, match="not a tofcal synth set"):
+        synthesize(cfg, real, force=True)
+    code, _, err = run_cli("synth", real, "--views", "1", "--force")
+    assert code == 1 and "not a tofcal synth set" in err and "Traceback" not in err
+    assert (real / "ir" / "0001.png").read_bytes() == b"a real frame"
+    assert sorted(p.name for p in real.rglob("*")) == ["0001.png", "ir"]
+
+
 def test_cli_synth(run_cli, tmp_path):
     out = tmp_path / "set"
     code, stdout, stderr = run_cli("synth", out, "--views", "1", "--rgb-size", "320x240",

@@ -570,12 +570,28 @@ def check_out_dir(out_dir: str | os.PathLike, *, force: bool = False) -> None:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
-        raise InputError(f"{out_dir}: exists and is not empty (use --force to write into it)")
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not force:
+            raise InputError(f"{out_dir}: exists and is not empty (use --force to replace the synthetic "
+                             "set there)")
+        if not _is_synth_set(out_dir):
+            raise InputError(f"{out_dir}: not a tofcal synth set (no truth.json of kind 'truth'); "
+                             "refusing to replace its images even with --force")
     if not out_dir.exists():
         from .formats.results import check_output_file
 
         check_output_file(out_dir / "truth.json", force=force)  # a parent that is a file, ...
+
+
+def _is_synth_set(folder: Path) -> bool:
+    """True when ``folder`` holds a truth.json that ``synthesize`` wrote (kind "truth")."""
+    import json
+
+    try:
+        d = json.loads((folder / "truth.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(d, dict) and d.get("kind") == "truth"
 
 
 def _prepare_out(out_dir: Path, force: bool) -> None:

@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
         rgb_size: str = typer.Option("1280x960", "--rgb-size", help="RGB image size WxH."),
         no_noise: bool = typer.Option(False, "--no-noise", help="Render without random noise, hot pixels or dropouts."),
         depth_kind: str = typer.Option("z", "--depth-kind", help="ToF depth: z (along the optical axis) or radial."),
-        force: bool = typer.Option(False, "--force", help="Write into a non-empty OUT (replaces an earlier set)."),
+        force: bool = typer.Option(False, "--force", help="Replace an earlier synthetic set in OUT (one with its truth.json; any other non-empty folder is refused)."),
     ) -> None:
         import time
 
