@@ -202,15 +202,13 @@ def test_plane_alignment_recovers_a_transform():
     assert np.allclose(R2, R, atol=1e-9) and np.allclose(t2, t, atol=1e-6)
 
 
-def test_cli_writes_calib_json(tmp_path, ideal20, run_cli):
-    """`tofcal calibrate stereo` on a capture set with reused detections (no images detected)."""
+def _cli_set(tmp_path, views):
+    """A capture set of blank images with depth maps, and detections.json for ``views``."""
     import cv2
 
     from tofcal.detect import Detection
     from tofcal.detect.stage import DetectionSet
 
-    views, _, _, _ = ideal20
-    views = views[:8]
     root = tmp_path / "set"
     for sub in ("rgb", "ir", "depth"):
         (root / sub).mkdir(parents=True)
@@ -223,6 +221,13 @@ def test_cli_writes_calib_json(tmp_path, ideal20, run_cli):
         dets.append(Detection(v.view, "ir", True, (320, 240), v.tof_ids, v.tof_px))
     (root / "rig.toml").write_text('board = "checkerboard:9x6:40"\n[depth]\nunit_mm = 1.0\nkind = "z"\n')
     DetectionSet(board=BOARD, detections=dets).save(tmp_path / "det.json")
+    return root, tmp_path / "det.json"
+
+
+def test_cli_writes_calib_json(tmp_path, ideal20, run_cli):
+    """`tofcal calibrate stereo` on a capture set with reused detections (no images detected)."""
+    views, _, _, _ = ideal20
+    root, _ = _cli_set(tmp_path, views[:8])
     out = tmp_path / "calib.json"
     args = ["calibrate", "stereo", str(root), "-o", str(out), "--detections", str(tmp_path / "det.json"),
             "--exclude", "0007"]
@@ -242,6 +247,39 @@ def test_cli_writes_calib_json(tmp_path, ideal20, run_cli):
     assert d3["solve"]["weights"]["rgb"] == 50 and not d3["depth_model"]["estimated"]
     code, _, stderr = run_cli(*args, "--force", "--weights", "rgb=x")
     assert code == 2 and "--weights" in stderr
+
+
+def test_cli_priors_one_file_per_camera(tmp_path, ideal20, run_cli):
+    """--prior is repeatable; --fix-intrinsics holds every camera with a prior and warns about
+    one without; a camera given by two files is a usage error."""
+    from tofcal.formats.results import new_results
+
+    views, rig, _, _ = ideal20
+    root, det = _cli_set(tmp_path, views[:8])
+    rgb_prior = rig.rgb.with_(fx=rig.rgb.fx + 3.0)  # off the truth, so holding it shows
+    files = {}
+    for name, cam in (("rgb", rgb_prior), ("tof", rig.tof)):
+        d = new_results("single")
+        d["cameras"] = {name: cam.to_dict()}
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(d))
+    base = ["calibrate", "stereo", str(root), "--detections", str(det), "--fix-intrinsics"]
+    code, _, err = run_cli(*base, "-o", str(tmp_path / "a.json"), "--prior", str(files["rgb"]),
+                           "--prior", str(files["tof"]))
+    assert code == 0, err
+    a = json.loads((tmp_path / "a.json").read_text())
+    assert a["cameras"]["rgb"]["K"][0][0] == pytest.approx(rgb_prior.fx, abs=1e-9)
+    assert a["cameras"]["tof"]["K"][0][0] == pytest.approx(rig.tof.fx, abs=1e-9)
+    assert a["provenance"]["options"]["prior"] == [str(files["rgb"]), str(files["tof"])]
+    code, _, err = run_cli(*base, "-o", str(tmp_path / "b.json"), "--prior", f"tof={files['tof']}")
+    assert code == 0, err
+    assert "no prior for the rgb camera; its intrinsics are estimated" in err
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["cameras"]["tof"]["K"][0][0] == pytest.approx(rig.tof.fx, abs=1e-9)
+    assert b["cameras"]["rgb"]["K"][0][0] != pytest.approx(rgb_prior.fx, abs=0.5)  # estimated
+    code, _, err = run_cli(*base, "-o", str(tmp_path / "c.json"), "--prior", str(files["tof"]),
+                           "--prior", f"tof={files['tof']}")
+    assert code == 2 and "camera 'tof' is in both" in err and not (tmp_path / "c.json").exists()
 
 
 def test_leverages_in_chunks_equal_the_whole_product():

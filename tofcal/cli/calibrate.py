@@ -29,9 +29,12 @@ def _stereo_cmd(cal: typer.Typer) -> None:
         output: Path = typer.Option(..., "--output", "-o", help="calib.json to write."),
         no_depth: bool = typer.Option(False, "--no-depth", help="Joint solve without the depth residuals."),
         fix_intrinsics: bool = typer.Option(False, "--fix-intrinsics",
-                                            help="Hold both cameras' intrinsics at the prior (--prior / rig.toml)."),
-        prior: Optional[Path] = typer.Option(None, "--prior", help="Calibration file (any format tofcal reads) "
-                                             "with starting intrinsics for rgb and/or tof."),
+                                            help="Hold the intrinsics of every camera that has a prior (--prior / "
+                                                 "rig.toml) fixed; a camera without one is estimated, with a warning."),
+        prior: list[str] = typer.Option([], "--prior", metavar="[CAM=]FILE",
+                                        help="Calibration file (any format tofcal reads) with starting intrinsics "
+                                             "for rgb and/or tof; repeatable (one file per camera). CAM=FILE (rgb= "
+                                             "or tof=) takes that camera, or the only camera of a one-camera file."),
         weights: Optional[str] = typer.Option(None, "--weights",
                                               help="Block weights = 1/sigma, e.g. rgb=30,tof=20,depth=0.5 "
                                                    "(1/px, 1/mm); missing blocks are estimated from the data."),
@@ -103,38 +106,52 @@ def _solve_error_in(where, e: TofcalError) -> TofcalError:
     return type(e)(f"{where}: {msg}")
 
 
-def _prior_cameras(path, cfg, root) -> dict:
-    """{"rgb"|"tof": CameraModel} from --prior FILE and rig.toml [priors.*] (option first)."""
+def _prior_cameras(priors, cfg, root) -> dict:
+    """{"rgb"|"tof": CameraModel} from the --prior values ([CAM=]FILE, repeatable) and rig.toml
+    [priors.*]; an option overrides rig.toml, two options giving one camera is a UsageError."""
     from ..camera import CameraModel
-    from ..errors import InputError
+    from ..errors import InputError, UsageError
+    from ..formats import load_any
+
+    def pick(d: dict, name: str, f: Path, where: str) -> CameraModel:
+        cams = d.get("cameras", {})
+        if name in cams:
+            return CameraModel.from_dict(cams[name], name=name)
+        if len(cams) == 1:
+            return CameraModel.from_dict(next(iter(cams.values())), name=name)
+        raise InputError(f"{f}: no camera {name!r} in the prior {where}")
 
     cams: dict = {}
     for name, entry in (cfg.priors or {}).items():
         if name not in ("rgb", "tof") or not isinstance(entry, dict):
             continue
         if "file" in entry:
-            from ..formats import load_any
-
             f = Path(entry["file"])
             f = f if f.is_absolute() else root / f
-            d = load_any(f, camera=name)
-            if name in d.get("cameras", {}):
-                cams[name] = CameraModel.from_dict(d["cameras"][name], name=name)
-            elif len(d.get("cameras", {})) == 1:
-                cams[name] = CameraModel.from_dict(next(iter(d["cameras"].values())), name=name)
-            else:
-                raise InputError(f"{f}: no camera {name!r} in the prior named by rig.toml [priors.{name}]")
+            cams[name] = pick(load_any(f, camera=name), name, f, f"named by rig.toml [priors.{name}]")
         elif "K" in entry:
             cams[name] = CameraModel.from_dict(entry, name=name)
-    if path is not None:
-        from ..formats import load_any
-
-        d = load_any(path)
-        found = {k: v for k, v in d.get("cameras", {}).items() if k in ("rgb", "tof")}
-        if not found:
-            raise InputError(f"{path}: no 'rgb' or 'tof' camera in this calibration")
-        for k, v in found.items():
-            cams[k] = CameraModel.from_dict(v, name=k)
+    given: dict[str, Path] = {}
+    for text in priors or []:
+        text = str(text)
+        cam, sep, rest = text.partition("=")
+        if sep and cam in ("rgb", "tof"):
+            path = Path(rest)
+            found = {cam: pick(load_any(path, camera=cam), cam, path, f"given as --prior {text}")}
+        else:
+            path = Path(text)
+            d = load_any(path)
+            found = {k: CameraModel.from_dict(v, name=k) for k, v in d.get("cameras", {}).items()
+                     if k in ("rgb", "tof")}
+            if not found:
+                raise InputError(f"{path}: no 'rgb' or 'tof' camera in this calibration (name the camera: "
+                                 f"--prior tof={path})")
+        for k, m in found.items():
+            if k in given:
+                raise UsageError(f"--prior: camera {k!r} is in both {given[k]} and {path}; give it once "
+                                 f"(--prior {k}=FILE picks one camera of a file)")
+            given[k] = path
+            cams[k] = m
     return cams
 
 
@@ -171,6 +188,11 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
     cams = _prior_cameras(prior, cs.config, capture_set)
     if fix_intrinsics and not cams:
         raise UsageError("--fix-intrinsics needs intrinsics: pass --prior FILE or set rig.toml [priors.rgb]/[priors.tof]")
+    if fix_intrinsics:
+        for name in ("rgb", "tof"):
+            if name not in cams and not (name == "tof" and "ir" not in cs.folders):
+                warn(f"--fix-intrinsics: no prior for the {name} camera; its intrinsics are estimated "
+                     f"(pass --prior {name}=FILE to hold them too)")
 
     ds = _detections(cs, brd, detections, [c for c in ("rgb", "ir") if c in cs.folders], capture_set)
     pitch_note = None
@@ -240,7 +262,7 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
     inputs = [p for v in cs.views if v.stem not in exclude for p in (v.rgb, v.ir, v.depth)
               if p is not None and (p != v.depth or has_depth)]
     prov = provenance(inputs=inputs, board=brd, options={
-        "no_depth": no_depth, "fix_intrinsics": fix_intrinsics, "prior": str(prior) if prior else None,
+        "no_depth": no_depth, "fix_intrinsics": fix_intrinsics, "prior": [str(p) for p in prior] if prior else None,
         "weights": w, "depth_kind": kind, "depth_samples": depth_samples, "depth_model": depth_model,
         "fix_k3": fix_k3, "pitch_match": pitch_match, "detections": str(detections) if detections else None,
         "exclude": list(exclude), "registered_depth": registered, "pitch_note": pitch_note})
