@@ -280,6 +280,33 @@ def test_non_convergence_reports_last_cost():
         calibrate_single(obj, img, TRUE.image_size, max_iterations=1)
 
 
+@pytest.mark.realdata
+def test_rejection_that_breaks_convergence_keeps_the_converged_solve():
+    """poveryang-tof100 IR (100x101, near-fronto-parallel): after dropping 13 corners the
+    solve no longer converges; the calibration keeps the solve before that round (it failed
+    outright before) and agrees with cv2.calibrateCamera on the same corners."""
+    import cv2
+
+    from conftest import real_set
+    from tofcal.detect.stage import detect_set
+    from tofcal.capture import load_capture_set
+
+    board = Board.parse("checkerboard:5x4:40")
+    ds = detect_set(load_capture_set(real_set("poveryang-tof100")), board, cameras=["ir"], jobs=1)
+    dets = [d for d in ds.detections if d.found]
+    obj = [board.object_points()[d.ids] for d in dets]
+    img = [np.asarray(d.points_px, float) for d in dets]
+    r = calibrate_single(obj, img, dets[0].image_size, fix_k3=True)
+    assert any("outlier rejection stopped" in w for w in r.warnings), r.warnings
+    assert not r.rejected_points and not r.excluded
+    rms, K, dist, _, _ = cv2.calibrateCamera(
+        [o.astype(np.float32) for o in obj], [p.astype(np.float32) for p in img], dets[0].image_size,
+        None, None, flags=cv2.CALIB_FIX_K3,
+        criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 500, 1e-15))
+    assert r.rms_px == pytest.approx(rms, abs=1e-4)
+    assert abs(r.camera.fx - K[0, 0]) < 0.05 * r.std["fx"]
+
+
 def test_input_validation():
     obj, img, _ = synth_views(4, seed=14)
     with pytest.raises(InputError, match="image points must have shape"):

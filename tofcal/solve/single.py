@@ -388,6 +388,7 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
     for _ in range(max_rounds if reject_outliers else 0):
         res = all_residuals(xg, active)
         changed = False
+        before = (list(active), {i: m.copy() for i, m in inl.items()}, dict(excluded))
         # whole views first: the worst view if its robust RMS (from the median point error,
         # so that a few bad corners do not condemn a view) is far above the median view's
         vrms = {i: np.sqrt(2.0) * _robust_sigma([res[i]]) for i in active}
@@ -414,7 +415,20 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
         _require_views(active, names, min_views, "usable views")
         if not changed:
             break
-        lm = run(xg, active)
+        try:
+            lm_new = run(xg, active)
+        except SolveError as e:
+            # the data without these points or views no longer determine the model: keep the
+            # solve before this round (it converged) and say so
+            what = sorted(set(excluded) - set(before[2]))
+            n_pts = sum(int((before[1][i] & ~inl[i]).sum()) for i in inl if i in before[0])
+            active, inl, excluded = before
+            warnings.append(f"outlier rejection stopped: without {n_pts} more corner(s)"
+                            + (f" and view(s) {', '.join(what)}" if what else "")
+                            + f" the solve does not converge ({str(e).split(':')[0]}); kept the "
+                            "solution with them")
+            break
+        lm = lm_new
         xg = lm.x_global
         n_iter_total += lm.n_iterations
     for i in active:
