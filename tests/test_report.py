@@ -226,6 +226,19 @@ def test_build_summary_comparisons_and_gates(tmp_path):
     ('{"schema": "tofcal.results", "schema_version": 1, "kind": "sin', "not valid JSON (truncated?)"),
     ('{"schema": "tofcal.results", "schema_version": 1, "kind": "single", "cameras": {"rgb": {"K": 1}}}',
      "missing field 'cameras.rgb.image_size'"),
+    *[(json.dumps({"schema": "tofcal.results", "schema_version": 1, "kind": "single",
+                   "cameras": {"rgb": {"image_size": size, "K": K, "dist": dist, **extra}}}), message)
+      for size, K, dist, extra, message in [
+          ([640, 480], [[float("nan"), 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 5, {},
+           "'cameras.rgb.K' must be finite numbers"),
+          ([640, 480], [[-5, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 5, {}, "focal lengths must be positive"),
+          ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0.1, float("inf"), 0, 0, 0], {},
+           "'cameras.rgb.dist' must be finite"),
+          ([640, 0], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 5, {}, "two positive whole numbers"),
+          ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 2]], [0] * 5, {}, "is not a camera matrix"),
+          ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 4, {"lens_model": "fisheye"},
+           "unknown lens model 'fisheye'"),
+      ]],
 ])
 def test_bad_calib_one_line(tmp_path, capsys, content, message):
     p = tmp_path / "calib.json"
@@ -233,6 +246,14 @@ def test_bad_calib_one_line(tmp_path, capsys, content, message):
     assert main(["report", str(p)]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(p) in err and message in err, err
+
+
+def test_binary_calib_one_line(tmp_path, capsys):
+    p = tmp_path / "calib.json"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n")
+    assert main(["report", str(p)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"{p}: not a JSON text file" in err, err
 
 
 def test_bad_baselines_one_line(tmp_path, capsys):

@@ -167,6 +167,8 @@ def read_json(path: str | os.PathLike) -> Any:
         raise InputError(f"{path}: no such file") from None
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a JSON text file (byte {e.start} is not UTF-8)") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
@@ -206,6 +208,27 @@ def _check_numbers(value: Any, shape: tuple[int, ...] | None, what: str) -> None
         raise InputError(f"{what} must be {want}, got shape {a.shape}")
 
 
+def _check_camera_values(cam: dict[str, Any], what: str) -> None:
+    """InputError unless the numbers describe a camera: finite, fx, fy > 0, a positive image
+    size, K's last row (0, 0, 1) and a lens model tofcal knows (``what`` ends in the quote of
+    the field name, which this closes)."""
+    from ..camera import LENS_MODELS
+
+    size, K, dist = (np.asarray(cam[k], float) for k in ("image_size", "K", "dist"))
+    if not np.all(np.isfinite(size)) or np.any(size < 1) or np.any(size != np.round(size)):
+        raise InputError(f"{what}.image_size' must be two positive whole numbers, got {cam['image_size']}")
+    for k, a in (("K", K), ("dist", dist)):
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"{what}.{k}' must be finite numbers (NaN or inf found)")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{what}.K': the focal lengths must be positive, got fx {K[0, 0]:g}, fy {K[1, 1]:g}")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
+        raise InputError(f"{what}.K' is not a camera matrix (rows [fx s cx], [0 fy cy], [0 0 1])")
+    lm = cam.get("lens_model")
+    if lm is not None and lm not in LENS_MODELS:
+        raise InputError(f"{what}.lens_model': unknown lens model {lm!r}; known: {', '.join(LENS_MODELS)}")
+
+
 def validate(d: Any, source: str = "results") -> dict[str, Any]:
     """Check a results dict against schema version 1; InputError names what is wrong."""
     if not isinstance(d, dict):
@@ -231,6 +254,7 @@ def validate(d: Any, source: str = "results") -> dict[str, Any]:
         _check_numbers(cam["image_size"], (2,), f"{source}: field 'cameras.{name}.image_size'")
         _check_numbers(cam["K"], (3, 3), f"{source}: field 'cameras.{name}.K'")
         _check_numbers(cam["dist"], None, f"{source}: field 'cameras.{name}.dist'")
+        _check_camera_values(cam, f"{source}: field 'cameras.{name}")
     if d["kind"] == "stereo":
         for k in ("extrinsics", "stereo"):
             if k not in d:
