@@ -102,11 +102,19 @@ def check_detections_target(path: str | Path, option: str = "-o") -> None:
 
 def check_not_inputs(targets, cs) -> None:
     """InputError if an output path is one of capture set ``cs``'s input files (never
-    replaced, not even with --force: it is the raw data)."""
+    replaced, not even with --force: it is the raw data) or lies inside one of its image
+    folders (an image written there would be read as a view on the next run)."""
     from ..errors import InputError
 
     inputs = {p.resolve() for v in cs.views for p in (v.rgb, v.ir, v.depth) if p is not None}
+    image_dirs = {Path(f).resolve(): Path(f).name for f in cs.folders.values()}
     for t in targets:
-        if Path(t).resolve() in inputs:
+        r = Path(t).resolve()
+        if r in inputs:
             raise InputError(f"{t}: is an input image of {cs.root}; refusing to replace it "
                              f"(write the output somewhere else)")
+        for d, c in image_dirs.items():
+            if d in r.parents:
+                raise InputError(f"{t}: is inside {cs.root}/{c}/, an image folder of the set: tofcal "
+                                 f"writes nothing there, where it would be read as an input (write the "
+                                 f"output somewhere else)")
