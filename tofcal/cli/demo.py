@@ -127,8 +127,7 @@ def register(app: typer.Typer) -> None:
         tof_size: str = typer.Option("320x240", help="ToF image size WxH."),
         force: bool = typer.Option(False, "--force", help="Replace an existing demo folder."),
     ) -> None:
-        """Synthesize a rig and run the whole pipeline on it (capture-check, detect, calibrate
-        stereo, report), then print how close the calibration is to the ground truth."""
+        """Synthesize a rig and run the whole pipeline on it (capture-check, detect, calibrate stereo, report), then print how close the calibration is to the ground truth."""
         results = demo(out_dir, board=board, views=views, seed=seed, tof_size=tof_size, force=force)
         _print_summary(results)
         for path in (*results["paths"].values(), out_dir / "demo-summary.json"):
