@@ -55,6 +55,7 @@ def test_bad_specs_show_expected_form(spec, hint):
 
 @pytest.mark.parametrize("spec, what", [
     ("checkerboard:1x6:40", "at least 2x2"),
+    ("checkerboard:5x2:40", "at least 3x3 inner corners"),
     ("checkerboard:9x6:0", "positive"),
     ("holes:8x8:70:80:800x600", "between 0 and the pitch"),
     ("holes:8x8:70:40:300x300", "too small"),

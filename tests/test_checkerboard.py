@@ -231,6 +231,43 @@ def test_spec_counting_squares_gets_a_hint():
     assert "\n" not in d.error
 
 
+def test_a_grid_laid_across_the_squares_is_not_the_board():
+    """cell_alternation: 1 on the true corners; a lattice of the same size shifted by half a
+    square (cells centred on corners and edges) does not alternate."""
+    from tofcal.detect.checkerboard import cell_alternation
+
+    (rgb, true_rgb), _ = rgb_ir_pair(5.0)
+    assert cell_alternation(rgb, true_rgb, BOARD.cols, BOARD.rows) == 1.0
+    G = true_rgb.reshape(BOARD.rows, BOARD.cols, 2)
+    half = 0.5 * (G[:, 1:] - G[:, :-1]).mean(axis=(0, 1))
+    assert cell_alternation(rgb, true_rgb + half, BOARD.cols, BOARD.rows) < 0.9
+
+
+@pytest.mark.realdata
+def test_wrong_specs_on_a_real_ir_set_get_the_board_count():
+    """poveryang-tof100 (a 5x4 board): searched as 6x5 (squares) or 4x3 nothing is found,
+    and the hint names 5x4 (it named 4x3, a sub-grid, and 4x3 'found' 5 grids across the
+    squares)."""
+    from conftest import real_set
+    from tofcal.capture import load_capture_set, read_image
+
+    views = load_capture_set(real_set("poveryang-tof100")).views[:5]
+    for spec in ("checkerboard:6x5:40", "checkerboard:4x3:40"):
+        for v in views:
+            d = detect_checkerboard(read_image(v.ir), Board.parse(spec), camera="ir", view=v.stem)
+            assert not d.found and "try checkerboard:5x4:40" in d.error, (spec, v.stem, d.error)
+
+
+def test_refine_none_searches_large_rgb_at_full_size():
+    """Without the saddle refinement the corners are SB+ACCURACY's, so no 0.5x first attempt."""
+    cam = CameraModel((1280, 960), 1040.0, 1040.0, 639.5, 479.5)
+    R, t = look_pose(BOARD, distance_mm=900.0, tilt_deg=(10.0, -10.0))
+    img, true = render(BOARD, cam, R, t, ss=2, blur_px=0.8)
+    d = detect_checkerboard(to8(img), BOARD, camera="rgb", refine="none")
+    assert d.found and "@0.5x" not in d.method, d.method
+    assert "@0.5x" in detect_checkerboard(to8(img), BOARD, camera="rgb").method
+
+
 @pytest.mark.parametrize("case", ["zero", "constant", "saturated", "noise", "bool", "tiny"])
 def test_bad_images_are_undetected_with_one_line(case):
     rng = np.random.default_rng(1)

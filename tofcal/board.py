@@ -55,6 +55,9 @@ class Board:
             raise InputError(f"unknown board kind {self.kind!r}; expected checkerboard or holes")
         if self.cols < 2 or self.rows < 2:
             raise InputError(f"board needs at least 2x2 points, got {self.cols}x{self.rows}")
+        if self.kind == "checkerboard" and (self.cols < 3 or self.rows < 3):
+            raise InputError(f"a checkerboard needs at least 3x3 inner corners (OpenCV's detectors), got "
+                             f"{self.cols}x{self.rows} (the spec counts inner corners, not squares)")
         if self.pitch_mm <= 0:
             raise InputError(f"board pitch must be positive, got {self.pitch_mm}")
         if self.plate_mm == (0.0, 0.0) and self.kind == "checkerboard":

@@ -181,7 +181,9 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
     has_depth = "depth" in cs.folders and not no_depth
     kind = depth_kind or cs.config.depth_kind
     if has_depth and depth_kind is None and not cs.config.depth_kind_given:
-        warn(f"{capture_set / 'rig.toml'}: [depth] kind not set; using z-depth (pass --depth-kind radial "
+        where = (f"{capture_set / 'rig.toml'}: [depth] kind not set" if (capture_set / "rig.toml").is_file()
+                 else f"{capture_set}: no rig.toml giving the depth kind")
+        warn(f"{where}; using z-depth (pass --depth-kind radial "
              f"if the sensor reports radial distance)")
     if "rgb" not in cs.folders:
         raise InputError(f"{capture_set}: no rgb/ folder: stereo calibration needs the colour camera")

@@ -41,6 +41,7 @@ FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
+MIN_ALTERNATION = 0.9             # cell_alternation below this: a grid laid across the squares
 GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
 HALF_FIRST_SIDE = 1200            # images with a longer side from this (up to FAST_LARGE) try 0.5x first
 WINDOW_FRACTION = 0.8             # refinement window radius / nearest-corner spacing
@@ -171,13 +172,16 @@ def local_contrast(img8: np.ndarray, sigma_px: float) -> np.ndarray:
 
 
 def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
-                  fast_large: bool | None) -> list[tuple[str, str, float]]:
+                  fast_large: bool | None, *, half_first: bool = True) -> list[tuple[str, str, float]]:
     """The grid-search attempts, in order: (detector "sb"|"classic", preparation
     "stretch"|"lcn"|"lcn2", resampling factor). The first that finds the board wins.
 
     Measured (docs/detection.md): on real dark IR, local contrast normalisation ("lcn")
     at 1-2x finds boards a global stretch misses (digua-tof-rgb 9/9 against 1/9,
     poveryang-tof100 15/15 against 10/15); low-resolution IR is upsampled 2-3x.
+    ``half_first``: RGB of HALF_FIRST_SIDE px or more is searched at 0.5x first (the saddle
+    refinement then works at full resolution; without it, ``refine="none"``, the corners are
+    the detector's, so the search starts at full size).
     """
     if upsample is not None:
         f = float(upsample)
@@ -200,7 +204,7 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
         return [("sb", "lcn", 1.0), ("sb", "stretch", 1.0), ("sb", "lcn", 2.0), ("sb", "stretch", 2.0),
                 ("sb", "lcn2", 1.0), ("classic", "stretch", 2.0), ("classic", "stretch", 1.0)]
     out = [("sb", "stretch", 1.0), ("sb", "lcn", 1.0), ("sb", "lcn2", 1.0)]
-    if max(w, h) >= HALF_FIRST_SIDE:
+    if half_first and max(w, h) >= HALF_FIRST_SIDE:
         # SB at half size is 5x faster (1280x960: 0.023 vs 0.114 s, 60/60 found on the
         # default synth); the refinement runs on the full-resolution pixels anyway
         out.insert(0, ("sb", "stretch", 0.5))
@@ -284,6 +288,31 @@ def grid_continues(img8: np.ndarray, corners: np.ndarray, cols: int, rows: int, 
     return flat > 0
 
 
+def cell_alternation(img8: np.ndarray, corners: np.ndarray, cols: int, rows: int) -> float:
+    """Fraction of neighbouring grid cells whose brightness order follows the checker parity.
+
+    The image is sampled at the centre of each cell of the detected grid (the mean of its four
+    corners); on a grid laid on the squares every horizontal and vertical pair of cells is
+    one black, one white: 1.0 on every real view measured (bouguet, digua RGB and IR,
+    poveryang IR, primesense). A grid a detector laid across the squares (a wrong spec:
+    poveryang's 5x4 board searched as 4x3) scores 0.57-0.86.
+    """
+    import cv2
+
+    G = np.asarray(corners, np.float64).reshape(rows, cols, 2)
+    C = 0.25 * (G[:-1, :-1] + G[1:, :-1] + G[:-1, 1:] + G[1:, 1:]).reshape(-1, 1, 2).astype(np.float32)
+    I = cv2.remap(img8.astype(np.float32), C[..., 0], C[..., 1], cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(rows - 1, cols - 1)
+    i, j = np.mgrid[0:rows - 1, 0:cols - 1]
+    par = np.where((i + j) % 2 == 0, 1.0, -1.0)
+    d = np.concatenate([((I[:, 1:] - I[:, :-1]) * par[:, :-1]).ravel(),
+                        ((I[1:, :] - I[:-1, :]) * par[:-1, :]).ravel()])
+    if not len(d):
+        return 1.0
+    polarity = 1.0 if np.median(d) >= 0 else -1.0
+    return float(np.mean(d * polarity > 0))
+
+
 def _mask_grid(img8: np.ndarray, corners: np.ndarray, cols: int, rows: int) -> np.ndarray:
     """A copy of img8 with the detected grid (grown by one square) painted mid-grey."""
     import cv2
@@ -298,13 +327,21 @@ def _mask_grid(img8: np.ndarray, corners: np.ndarray, cols: int, rows: int) -> n
     return out
 
 
+def _inside(pts: np.ndarray, shape: tuple[int, ...]) -> bool:
+    h, w = shape[:2]
+    p = np.asarray(pts, float).reshape(-1, 2)
+    return bool(np.all((p >= -0.5) & (p <= np.array([w - 0.5, h - 0.5]))))
+
+
 def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
               accuracy: bool = False, max_masks: int = 3) -> tuple[np.ndarray | None, str, float, str]:
     """Search the grid with each attempt of :func:`grid_attempts` until one succeeds.
 
-    A grid that is part of a larger checker pattern (:func:`grid_continues`: a second,
-    bigger board in view) is not the board: it is painted out and the search goes on,
-    at most ``max_masks`` times.
+    A grid with a corner off the image or whose cells do not alternate black / white
+    (:func:`cell_alternation` < MIN_ALTERNATION: laid across the squares) is not the board:
+    the next attempt runs. A grid that is part of a larger checker pattern
+    (:func:`grid_continues`: a second, bigger board in view) is not the board either: it is
+    painted out and the search goes on, at most ``max_masks`` times.
 
     Returns (corners (N, 2) px in img8 coordinates, detector order; method; the scale;
     the preparation) or (None, "", 0, "") when nothing was found.
@@ -326,6 +363,8 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
             if c is not None:
                 fx, fy = _scale_of(img8, small)
                 pts = original_from_resampled(c, fx, fy)
+                if not _inside(pts, img8.shape) or cell_alternation(img8, pts, board.cols, board.rows) < MIN_ALTERNATION:
+                    continue  # not laid on the squares (or off the image): not the board
                 if grid_continues(img8, pts, board.cols, board.rows):
                     rejected = pts
                     break
@@ -715,15 +754,29 @@ def _sharpness(img8: np.ndarray, board: Board, corners_img8: np.ndarray) -> dict
 # --- the public entry point ---------------------------------------------------------------
 
 def _hint_sizes(cols: int, rows: int) -> list[tuple[int, int]]:
-    out = [(cols - 1, rows - 1), (cols + 1, rows + 1), (cols - 2, rows - 2)]
-    return [(c, r) for c, r in out if c >= 2 and r >= 2 and (c, r) != (cols, rows)]
+    """Nearby inner-corner counts, largest first: a detector also finds any sub-grid of a
+    board, so the largest count found is the board's."""
+    out = [(cols + 1, rows + 1), (cols - 1, rows - 1), (cols - 2, rows - 2)]
+    return [(c, r) for c, r in out if c >= 3 and r >= 3 and (c, r) != (cols, rows)]
 
 
-def _spec_hint(img8: np.ndarray, board: Board, scale: float) -> str:
-    """When the spec's count is not found, try nearby counts (squares vs inner corners)."""
-    small = _resample(img8, scale)
+def _spec_hint(img8: np.ndarray, board: Board, attempts: list[tuple[str, str, float]]) -> str:
+    """When the spec's count is not found, try nearby counts (squares vs inner corners) with
+    the first three SB attempts of the search; a grid the pattern continues past
+    (:func:`grid_continues`) is a sub-grid, not the board."""
+    prepared: dict[str, np.ndarray] = {"stretch": img8}
+    sb = [a for a in attempts if a[0] == "sb"][:3]
     for c, r in _hint_sizes(board.cols, board.rows):
-        if _find_sb(small, (c, r), accuracy=False, exhaustive=False) is not None:
+        for _, prep, f in sb:
+            if prep not in prepared:
+                prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], prep))
+            small = _resample(prepared[prep], f)
+            found = _find_sb(small, (c, r), accuracy=False, exhaustive=False)
+            if found is None:
+                continue
+            fx, fy = _scale_of(img8, small)
+            if grid_continues(img8, original_from_resampled(found, fx, fy), c, r):
+                continue
             extra = " (the spec counts inner corners, not squares)" if (c, r) == (board.cols - 1, board.rows - 1) else ""
             return (f"found a {c}x{r} board, not the {board.cols}x{board.rows} of the spec{extra}: "
                     f"try checkerboard:{c}x{r}:{board.pitch_mm:g}")
@@ -778,12 +831,12 @@ def detect_checkerboard(
         return det
     h, w = grey.shape
     det.quality.update(stats)
-    attempts = grid_attempts(w, h, camera, upsample, fast_large)
+    attempts = grid_attempts(w, h, camera, upsample, fast_large, half_first=(refine == "saddle"))
     corners, method, scale, prep = find_grid(g8, board, attempts=attempts, accuracy=(refine == "none"))
     if corners is None:
         msg = f"{source}: no {board.cols}x{board.rows} checkerboard found"
         if hint:
-            extra = _spec_hint(g8, board, attempts[0][2])
+            extra = _spec_hint(g8, board, attempts)
             msg += f"; {extra}" if extra else " (board not in view, too small, or too blurred)"
         det.error = msg
         det.quality["time_s"] = time.perf_counter() - t0
