@@ -441,6 +441,22 @@ def test_bad_files_are_rows(synth_set, synth_report, tmp_path):
     assert "ERR" in text and "unpaired" in text
 
 
+def test_saturated_and_blank_ir_get_the_right_advice(synth_set, synth_report, tmp_path):
+    """An all-65535 IR frame needs less light, an all-0 frame is no signal: neither is the
+    'raise the exposure' of a merely dim frame."""
+    import cv2
+
+    s = copy_set(synth_set, tmp_path / "sat")
+    cv2.imwrite(str(s / "ir" / "0001.png"), np.full((180, 240), 65535, np.uint16))
+    cv2.imwrite(str(s / "ir" / "0002.png"), np.zeros((180, 240), np.uint16))
+    rep = run_check(s, Board.parse(SPEC), jobs=1)
+    by = {r.view: r for r in rep.rows}
+    assert by["0001"].has("ir_saturated_image") and not by["0001"].has("ir_low_range")
+    assert "lower the exposure" in next(i["message"] for i in by["0001"].issues if i["code"] == "ir_saturated_image")
+    assert by["0002"].has("ir_no_image") and not by["0002"].has("ir_low_range")
+    assert not by["0000"].has("ir_saturated_image") and not by["0000"].has("ir_no_image")
+
+
 def test_cli_exit_codes_json_and_shared_cache(synth_set, synth_cache, tmp_path, run_cli):
     from tofcal.detect.stage import DetectionSet
 

@@ -6,6 +6,8 @@ tofcal.synth exists, its capture sets. Numbers measured here are quoted in docs/
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -458,3 +460,29 @@ def test_refine_moments_and_edge_agree():
 
     with pytest.raises(InputError, match="refine"):
         detect_holes_ir(ir, BOARD, refine="fancy")
+
+
+def test_disagreeing_ir_and_depth_are_shown_by_detect_and_capture_check(synth_set, tmp_path, run_cli):
+    """A depth map shifted 2 px against its IR frame: `detect` warns on stderr and lists the
+    flag in --json, capture-check gives the view an ir!=depth issue."""
+    import shutil
+
+    import cv2
+
+    from tofcal.check import run_check
+
+    out, _ = synth_set
+    s = tmp_path / "shifted"
+    shutil.copytree(out, s)
+    (s / "truth.json").unlink()
+    p = s / "depth" / "0002.png"
+    cv2.imwrite(str(p), np.roll(cv2.imread(str(p), cv2.IMREAD_UNCHANGED), 2, axis=1))
+    code, stdout, err = run_cli("detect", s, "--board", BOARD.spec, "-o", tmp_path / "d.json", "--json")
+    assert code == 0, err
+    assert "view 0002: IR dots and depth holes disagree" in err
+    rows = {r["view"]: r for r in json.loads(stdout)["views"]}
+    assert any("disagree" in f for f in rows["0002"]["ir"]["flags"])
+    assert not any("disagree" in f for f in rows["0001"]["ir"]["flags"])
+    rep = run_check(s, BOARD, jobs=1)
+    by = {r.view: r for r in rep.rows}
+    assert by["0002"].has("holes_disagree") and not by["0001"].has("holes_disagree")

@@ -333,7 +333,8 @@ SHORT = {"missing_file": "unpaired", "unreadable": "unreadable", "size_mismatch"
          "ir_dark": "ir-dark", "ir_low_range": "ir-range", "ir_saturated": "ir-sat",
          "ir_nosignal": "ir-nosig", "rgb_blurry": "rgb-blur", "ir_blurry": "ir-blur",
          "rgb_clipped": "rgb-clip", "depth_invalid": "depth-invalid", "depth_not_flat": "depth-bent",
-         "duplicate": "dup", "check_error": "error"}
+         "duplicate": "dup", "check_error": "error", "ir_saturated_image": "ir-sat",
+         "ir_no_image": "ir-nosig", "holes_disagree": "ir!=depth"}
 
 
 def format_rows(report: CheckReport) -> list[str]:

@@ -30,7 +30,10 @@ ISSUE_TEXT = {
     "depth_not_found": "hole board not found in depth",
     "ir_dark": "IR too dark even after enhancement",
     "ir_low_range": "IR uses very little of its integer range: raise the exposure/integration time",
-    "ir_saturated": "IR saturated on the board",
+    "ir_saturated": "IR saturated on the board: lower the exposure/integration time",
+    "ir_saturated_image": "IR saturated over most of the image: lower the exposure/integration time",
+    "ir_no_image": "IR has no signal over most of the image (all 0: emitter off or a wrong frame?)",
+    "holes_disagree": "IR dots and depth holes disagree (IR and depth not from one sensor frame?)",
     "ir_nosignal": "IR has no signal on part of the board",
     "rgb_blurry": "RGB blurry (wide edge transitions)",
     "ir_blurry": "IR blurry (wide edge transitions)",
@@ -154,6 +157,11 @@ def check_view(view: View, board: Board, *, cameras: tuple[str, ...],
         if not det.found:
             row.add(f"{cam}_not_found", f"{ISSUE_TEXT[cam + '_not_found']}"
                     + (f" ({det.error})" if det.error else ""))
+    if board.kind == "holes" and "ir" in row.detections and "depth" in row.detections:
+        from ..detect.holes import cross_check
+
+        for flag in cross_check(row.detections["ir"], row.detections["depth"]):
+            row.add("holes_disagree", flag)
     F = row.figures
     regions: dict[str, np.ndarray] = {}
     for cam in ("rgb", "ir"):
@@ -191,8 +199,17 @@ def check_view(view: View, board: Board, *, cameras: tuple[str, ...],
              "nosignal_board": None, "sharpness_px": None}
         det = row.detections.get("ir")
         if f["range_used"] < th.ir_range_warn and ir.dtype.kind in "ui":
-            row.add("ir_low_range", f"IR uses only {100 * f['range_used']:.2f}% of its "
-                    f"{8 * ir.dtype.itemsize}-bit range")
+            top = float(np.mean(ir >= np.iinfo(ir.dtype).max))
+            zero = float(np.mean(ir == 0))
+            if top > 0.5:  # a low range at the top of the scale: too much light, not too little
+                row.add("ir_saturated_image", f"IR saturated: {100 * top:.0f}% of the image at full scale: "
+                        "lower the exposure/integration time")
+            elif zero > 0.5:
+                row.add("ir_no_image", f"IR has no signal: {100 * zero:.0f}% of the image is 0 "
+                        "(emitter off or a wrong frame?)")
+            else:
+                row.add("ir_low_range", f"IR uses only {100 * f['range_used']:.2f}% of its "
+                        f"{8 * ir.dtype.itemsize}-bit range: raise the exposure/integration time")
         if "ir" in regions:
             reg = regions["ir"]
             lv_raw = M.square_levels(ir, det, board)

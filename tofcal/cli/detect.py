@@ -83,6 +83,12 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
     for d in ds.detections:
         if not d.found:
             warn(d.error or f"{d.image_path}: not detected")
+        elif d.flags:
+            # hole boards: the IR-dots / depth-holes cross-check (a view to look at);
+            # checkerboards: refinement notes (corners kept at the detector's estimate, ...)
+            say = warn if b.kind == "holes" else info
+            for f in d.flags:
+                say(f"{d.image_path or d.view}: {f}")
     _print_table(ds, json_out=json_out, console=out)
     ds.save(output, force=True)
     if debug_images is not None:
@@ -145,7 +151,8 @@ def _print_table(ds, *, json_out: bool, console) -> None:
             if d is None:
                 continue
             row[c] = {"found": d.found, "n_points": d.n_points, "method": d.method,
-                      "sharpness_px": d.quality.get("sharpness_px"), "error": d.error}
+                      "sharpness_px": d.quality.get("sharpness_px"), "error": d.error,
+                      "flags": list(d.flags)}
         rows.append(row)
     summary = {c: [len(ds.found(c)), len(ds.of(c))] for c in cams}
     if json_out:
