@@ -75,6 +75,27 @@ def test_rejected_corners_stay_out_of_the_errors():
     assert t.rows[0][-1] == "used, 1 corner(s) rejected"
 
 
+def test_solver_warnings_reach_every_report_and_a_tof_calibration_has_its_poses(tmp_path):
+    """What the solver said (poorly determined focal length, ...) is in the summary, the HTML,
+    the Markdown; a single ToF calibration's poses (R_tof_board) give the 3-D plot."""
+    from tofcal.report.html import render_html, render_markdown
+    from tofcal.report.plots import rig_3d
+
+    d = make_results("single")
+    d["solve"] = {"warnings": ["fx is poorly determined: standard error 27 px (23 % of 118.0)"]}
+    s = summarize(d)
+    assert s["solve_warnings"] == d["solve"]["warnings"]
+    html, md = render_html(s, []), render_markdown(s)
+    assert "Solver warnings" in html and "fx is poorly determined" in html
+    assert "## Solver warnings" in md and "fx is poorly determined" in md
+    assert "Solver warnings" not in render_html(summarize(make_results("single")), [])
+    tof = json.loads(json.dumps(d))
+    tof["cameras"] = {"tof": tof["cameras"]["rgb"]}
+    for v in tof["views"]:
+        v["R_tof_board"], v["t_tof_board_mm"] = v.pop("R_rgb_board"), v.pop("t_rgb_board_mm")
+    assert rig_3d(tof)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_errors_without_residuals_pool_per_view():
     d = make_results("single", residuals=False)
     s = summarize(d)

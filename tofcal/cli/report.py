@@ -68,6 +68,8 @@ def register(app: typer.Typer) -> None:
             from ..report.tables import print_tables, report_tables
 
             print_tables(out, report_tables(summary), notes=summary["notes"])
+            for w in summary.get("solve_warnings") or []:
+                out.print(f"solver warning: {w}", markup=False)
         for p in paths:
             wrote(p)
         bad = failed(summary["gates"])

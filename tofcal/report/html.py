@@ -108,6 +108,10 @@ def render_html(summary: dict[str, Any], plots: list[Plot], *, title: str = "tof
              f'&middot; board: {_e(summary.get("board") or "-")}{" &middot; " + made if made else ""}</p>',
              f'<p class="meta">command: {_e(" ".join(map(str, prov["command_line"])))}</p>'
              if prov.get("command_line") else "", _verdict(summary)]
+    warns = list(summary.get("solve_warnings") or [])
+    if warns:  # what the solver said about this calibration: read before trusting the numbers
+        parts.append("<h2>Solver warnings</h2><ul class=\"notes\">"
+                     + "".join(f"<li>{_e(w)}</li>" for w in warns) + "</ul>")
     for head, ts in groups:
         if ts:
             parts.append(f"<h2>{_e(head)}</h2>" + "".join(table_html(t) for t in ts))
@@ -127,6 +131,8 @@ def render_markdown(summary: dict[str, Any], *, title: str = "tofcal calibration
     """``report.md``: the same tables and notes, no plots."""
     lines = [f"# {title}", "", f"source: `{summary.get('source', '')}`, kind: {summary.get('kind')}, "
              f"board: {summary.get('board') or '-'}", ""]
+    if summary.get("solve_warnings"):
+        lines += ["## Solver warnings", ""] + [f"- {w}" for w in summary["solve_warnings"]] + [""]
     for t in report_tables(summary):
         lines.append(markdown_table(t))
     if summary.get("notes"):

@@ -298,9 +298,14 @@ def rig_3d(results: dict[str, Any]) -> bytes:
 
     from ..board import Board
 
-    views = [v for v in results.get("views", []) or [] if "R_rgb_board" in v and "t_rgb_board_mm" in v]
-    if not views:
+    allv = results.get("views", []) or []
+    # the RGB frame (stereo, RGB single), else the one camera a single calibration has
+    cams = [c for c in ("rgb", "tof", *(results.get("cameras") or {}))
+            if any(f"R_{c}_board" in v and f"t_{c}_board_mm" in v for v in allv)]
+    if not cams:
         raise Skip("no board poses ('views' with R_rgb_board / t_rgb_board_mm) in the results file")
+    base = cams[0]
+    views = [v for v in allv if f"R_{base}_board" in v and f"t_{base}_board_mm" in v]
     board = Board.from_dict(results["board"]) if results.get("board") else None
     outline = board.outline_mm() if board else np.array([[0, 0, 0], [200, 0, 0], [200, 150, 0], [0, 150, 0.0]])
     fig = _figure(7.5, 6.0)
@@ -309,7 +314,7 @@ def rig_3d(results: dict[str, Any]) -> bytes:
     cmap = __import__("matplotlib").colormaps["viridis"]
     loops = []
     for v in views:
-        R, t = np.asarray(v["R_rgb_board"], float), np.asarray(v["t_rgb_board_mm"], float)
+        R, t = np.asarray(v[f"R_{base}_board"], float), np.asarray(v[f"t_{base}_board_mm"], float)
         P = outline @ R.T + t
         allp.append(P)
         Q = np.vstack([P, P[:1]])
@@ -319,9 +324,9 @@ def rig_3d(results: dict[str, Any]) -> bytes:
                                          linewidths=1.0))
     allp = np.concatenate(allp)
     size = 0.06 * float(np.median(np.linalg.norm(allp[1:], axis=1)))
-    _frustum(ax, np.eye(3), np.zeros(3), size, "#c0392b", "rgb")
+    _frustum(ax, np.eye(3), np.zeros(3), size, "#c0392b" if base == "rgb" else "#2471a3", base)
     ext = (results.get("extrinsics") or {}).get("tof_to_rgb")
-    if ext and "R" in ext:
+    if base == "rgb" and ext and "R" in ext:
         R, t = np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)
         _frustum(ax, R, t, size * 0.8, "#2471a3", "tof")
     lo, hi = allp.min(0), allp.max(0)
@@ -330,7 +335,7 @@ def rig_3d(results: dict[str, Any]) -> bytes:
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("z (mm)")
     ax.set_zlabel("-y (mm)")
-    ax.set_title(f"Cameras and {len(views)} board poses (RGB frame)")
+    ax.set_title(f"Cameras and {len(views)} board poses ({base.upper() if base in ('rgb', 'tof') else base} frame)")
     ax.legend(fontsize=8, loc="upper left")
     ax.view_init(elev=20, azim=-60)
     return _png(fig)

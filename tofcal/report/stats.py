@@ -347,6 +347,7 @@ def summarize(results: dict[str, Any], *, source: str = "") -> dict[str, Any]:
         "board": (results.get("board") or {}).get("spec"),
         "cameras": cams, "stereo": stereo_errors(results),
         "extrinsics": None, "depth": depth_summary(results), "notes": notes,
+        "solve_warnings": [str(w) for w in ((results.get("solve") or {}).get("warnings") or [])],
         "depth_per_view": depth_per_view(results),
         "provenance": {k: (results.get("provenance") or {}).get(k)
                        for k in ("tofcal_version", "time_utc", "command_line")},
