@@ -245,6 +245,11 @@ def test_cli_writes_calib_json(tmp_path, ideal20, run_cli):
     assert code == 0, stderr
     d3 = json.loads(out.read_text())
     assert d3["solve"]["weights"]["rgb"] == 50 and not d3["depth_model"]["estimated"]
+    # what a calibration without depth residuals cannot know is absent, not null or 0 +- 0
+    assert "std" not in d3["depth_model"] and "valid_range_mm" not in d3["depth_model"]
+    assert "depth_residual_mm" not in d3["stereo"]
+    code, stdout, _ = run_cli("report", str(out))
+    assert code == 0 and "not estimated (calibrated without depth residuals)" in stdout
     code, _, stderr = run_cli(*args, "--force", "--weights", "rgb=x")
     assert code == 2 and "--weights" in stderr
 

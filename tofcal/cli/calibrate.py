@@ -360,8 +360,11 @@ def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
               ", ".join(f"{x:.3f}" for x in ext["std"]["t_mm"]))
     t.add_row("rotation (deg)", f"{summary['rotation_deg']:.4f}", f"{ext['std']['rotation_deg']:.4f}")
     names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
-    t.add_row(f"depth {dm['kind']}", ", ".join(f"{dm[k]:.6g}" for k in names),
-              ", ".join(f"{dm['std'][k]:.3g}" for k in names) if dm.get("std") else "")
+    if dm.get("estimated", True):
+        t.add_row(f"depth {dm['kind']}", ", ".join(f"{dm[k]:.6g}" for k in names),
+                  ", ".join(f"{dm['std'][k]:.3g}" for k in names) if dm.get("std") else "")
+    else:
+        t.add_row("depth model", "not estimated (no depth residuals): identity", "")
     if dm.get("valid_range_mm"):
         lo, hi = dm["valid_range_mm"]
         t.add_row("depth valid range (mm)", f"{lo:.0f} - {hi:.0f}", "extrapolation outside")

@@ -119,6 +119,8 @@ def _value(results: dict[str, Any], metric: str, camera: str | None) -> float | 
         return None
     if metric == "depth_residual_mm":
         return d.get("residual_rms_mm")
+    if not d.get("estimated", True):
+        return None  # the identity a --no-depth solve assumed is not a measured scale / offset
     p = {q["name"]: q["value"] for q in d["params"]}
     return p.get({"depth_scale": "scale", "depth_offset_mm": "offset_mm"}[metric])
 

@@ -263,6 +263,7 @@ def depth_summary(results: dict[str, Any]) -> dict[str, Any] | None:
         params.append({"name": n, "value": float(dm[n]), "se": _f(std.get(n)),
                        "unit": "mm" if n.endswith("_mm") else ""})
     out: dict[str, Any] = {"kind": dm.get("kind"), "params": params,
+                           "estimated": bool(dm.get("estimated", True)),
                            "valid_range_mm": dm.get("valid_range_mm"),
                            "depth_kind": results.get("depth_kind"),
                            "stored_residual_rms_mm": stored}

@@ -149,8 +149,11 @@ def depth_table(summary: dict[str, Any]) -> Table | None:
         return None
     t = Table("depth", f"Depth model ({d.get('kind') or '-'}, depth kind {d.get('depth_kind') or '-'})",
               ["quantity", "value", "unit"], note="z = scale * z_measured + offset_mm")
-    for p in d["params"]:
-        t.add([p["name"], fmt_se(p["value"], p["se"]), p["unit"]])
+    if not d.get("estimated", True):
+        t.add(["depth model", "not estimated (calibrated without depth residuals): identity", ""], "dim")
+    else:
+        for p in d["params"]:
+            t.add([p["name"], fmt_se(p["value"], p["se"]), p["unit"]])
     if d.get("valid_range_mm"):
         lo, hi = d["valid_range_mm"]
         t.add(["valid range", f"{fmt(lo)} .. {fmt(hi)}", "mm"])

@@ -715,17 +715,21 @@ def results_dict(res: StereoResult, board: Board, *, provenance: dict[str, Any] 
         "rvec": rvec_from_R(res.R_rgb_tof).tolist(),
         "std": {"rvec": list(map(float, res.std["rvec"])), "t_mm": list(map(float, res.std["t_mm"])),
                 "rotation_deg": float(np.degrees(np.linalg.norm(res.std["rotation_rad"])))}}}
-    dm = res.depth_model.to_dict(res.depth_params, res.depth_std)
-    dm["valid_range_mm"] = list(res.valid_range_mm) if res.valid_range_mm else None
-    dm["estimated"] = bool(res.info.get("use_depth"))
+    estimated = bool(res.info.get("use_depth"))
+    # without depth residuals the model is the identity the solve assumed: no std, no range
+    dm = res.depth_model.to_dict(res.depth_params, res.depth_std if estimated else None)
+    if estimated and res.valid_range_mm:
+        dm["valid_range_mm"] = list(res.valid_range_mm)
+    dm["estimated"] = estimated
     d["depth_model"] = dm
     d["depth_kind"] = res.depth_kind
     pooled = [r for k in ("rgb", "tof") for r in res.residuals[k].values()]
     s = error_stats(np.concatenate(pooled) if pooled else np.zeros((0, 2)))
     dres = [r for r in res.residuals["depth"].values()]
     dall = np.concatenate(dres) if dres else np.zeros(0)
-    d["stereo"] = {"rms_px": s["rms_px"], "mean_px": s["mean_px"],
-                   "depth_residual_mm": float(np.sqrt(np.mean(dall ** 2))) if len(dall) else None}
+    d["stereo"] = {"rms_px": s["rms_px"], "mean_px": s["mean_px"]}
+    if len(dall):
+        d["stereo"]["depth_residual_mm"] = float(np.sqrt(np.mean(dall ** 2)))
     views = []
     for i, v in enumerate(res.views):
         e: dict[str, Any] = {"view": v, "R_rgb_board": res.R_rgb_board[i].tolist(),
