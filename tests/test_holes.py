@@ -486,3 +486,15 @@ def test_disagreeing_ir_and_depth_are_shown_by_detect_and_capture_check(synth_se
     rep = run_check(s, BOARD, jobs=1)
     by = {r.view: r for r in rep.rows}
     assert by["0002"].has("holes_disagree") and not by["0001"].has("holes_disagree")
+
+
+def test_capture_check_sees_a_flat_plate_through_its_holes(synth_set):
+    """The plane fit leaves out the holes and their mixed edge pixels: tofcal's own clean hole
+    board is flat (74-76 % inliers and 'depth-bent' before the edge margin)."""
+    from tofcal.check import run_check
+
+    out, _ = synth_set
+    rep = run_check(out, BOARD, jobs=1)
+    for r in rep.rows:
+        assert not r.has("depth_not_flat"), (r.view, r.figures["depth"])
+        assert r.figures["depth"]["inlier_fraction"] > 0.95, (r.view, r.figures["depth"])

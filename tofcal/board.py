@@ -166,13 +166,13 @@ class Board:
         inside = (i >= -1) & (i <= self.cols - 1) & (j >= -1) & (j <= self.rows - 1)
         return inside & (((i + j) % 2) == 0)
 
-    def in_hole(self, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
-        """Hole board: True where board coordinates fall inside a hole."""
+    def in_hole(self, x_mm: np.ndarray, y_mm: np.ndarray, *, margin_mm: float = 0.0) -> np.ndarray:
+        """Hole board: True where board coordinates fall inside a hole (grown by ``margin_mm``)."""
         p = self.pitch_mm
         c = np.clip(np.round(x_mm / p), 0, self.cols - 1)
         r = np.clip(np.round(y_mm / p), 0, self.rows - 1)
         d2 = (x_mm - c * p) ** 2 + (y_mm - r * p) ** 2
-        return d2 <= (self.hole_diameter_mm / 2) ** 2
+        return d2 <= (self.hole_diameter_mm / 2 + margin_mm) ** 2
 
     def on_plate(self, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
         cx, cy = self.centre_mm

@@ -255,6 +255,10 @@ def clipped_fractions(img: np.ndarray, region: np.ndarray | None = None) -> tupl
 # ---------------------------------------------------------------------------------------
 # depth
 # ---------------------------------------------------------------------------------------
+#: depth pixels this close to a hole's edge (px) are mixed plate / wall: left out of the plane fit
+HOLE_EDGE_PX = 1.5
+
+
 def depth_on_board(depth_mm: np.ndarray, region: np.ndarray, camera: CameraModel, *,
                    det: Detection | None = None, board: Board | None = None,
                    depth_kind: str = "z", ransac_mm: float = 25.0,
@@ -262,7 +266,9 @@ def depth_on_board(depth_mm: np.ndarray, region: np.ndarray, camera: CameraModel
     """Depth figures on the board region of a ToF view.
 
     depth_mm : (h, w) float mm, NaN invalid; region : (h, w) bool. For a hole board
-    (``det`` and ``board`` given) pixels inside the holes are left out. Returns
+    (``det`` and ``board`` given) pixels inside the holes, and within ``HOLE_EDGE_PX`` of
+    their edge (mixed plate / wall pixels: about a quarter of the plate's pixels at 6-7 px
+    holes), are left out. Returns
     valid_fraction, n_pixels, median_mm, and the RANSAC plane fit of the back-projected
     points (rough intrinsics): plane_rms_mm, inlier_fraction, tilt_deg of the plane.
     """
@@ -279,7 +285,13 @@ def depth_on_board(depth_mm: np.ndarray, region: np.ndarray, camera: CameraModel
     if board is not None and det is not None and board.kind == "holes" and len(u):
         xy = board_coordinates(det, board, np.column_stack([u, v]).astype(float))
         if xy is not None:
-            keep = board.on_plate(xy[:, 0], xy[:, 1]) & ~board.in_hole(xy[:, 0], xy[:, 1])
+            # mm per px at the board from the detected grid (median neighbour spacing)
+            G = np.asarray(det.points_px, float).reshape(board.rows, board.cols, 2)
+            step = np.concatenate([np.linalg.norm(np.diff(G, axis=1), axis=2).ravel(),
+                                   np.linalg.norm(np.diff(G, axis=0), axis=2).ravel()])
+            mm_per_px = board.pitch_mm / max(float(np.median(step)), 1e-6)
+            keep = board.on_plate(xy[:, 0], xy[:, 1]) & ~board.in_hole(
+                xy[:, 0], xy[:, 1], margin_mm=HOLE_EDGE_PX * mm_per_px)
             u, v = u[keep], v[keep]
     n = len(u)
     out["n_pixels"] = int(n)
