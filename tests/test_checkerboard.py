@@ -268,6 +268,22 @@ def test_refine_none_searches_large_rgb_at_full_size():
     assert "@0.5x" in detect_checkerboard(to8(img), BOARD, camera="rgb").method
 
 
+def test_sharpness_is_measured_at_full_resolution():
+    """A board found on the 0.5x copy: its edge width is OpenCV's on the full image (it was
+    measured on the copy, 3.9 px against 2.6 px here)."""
+    import cv2
+
+    cam = CameraModel((1280, 960), 1040.0, 1040.0, 639.5, 479.5)
+    R, t = look_pose(BOARD, distance_mm=900.0, tilt_deg=(10.0, -10.0))
+    img, _ = render(BOARD, cam, R, t, ss=2, blur_px=0.8)
+    g = to8(img)
+    d = detect_checkerboard(g, BOARD, camera="rgb")
+    assert "@0.5x" in d.method
+    ref = cv2.estimateChessboardSharpness(g, BOARD.pattern_size,
+                                          d.points_px.astype(np.float32).reshape(-1, 1, 2))[0][0]
+    assert d.quality["sharpness_px"] == pytest.approx(ref, rel=1e-6)
+
+
 @pytest.mark.parametrize("case", ["zero", "constant", "saturated", "noise", "bool", "tiny"])
 def test_bad_images_are_undetected_with_one_line(case):
     rng = np.random.default_rng(1)

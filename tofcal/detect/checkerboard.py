@@ -890,12 +890,16 @@ def detect_checkerboard(
         else:
             flags.append("squares too small for the saddle refinement; detector corners kept")
     quality["method"] = method
-    f8 = _resample(g8, scale)
-    fx, fy = _scale_of(g8, f8)
-    sharp = _sharpness(f8, board, np.column_stack([(corners[:, 0] + 0.5) * fx - 0.5,
-                                                   (corners[:, 1] + 0.5) * fy - 0.5]))
-    if "sharpness_px" in sharp:
-        sharp["sharpness_px"] /= fx
+    if scale >= 1.0:  # low-resolution IR: measured on the upsampled copy, in original px
+        f8 = _resample(g8, scale)
+        fx, fy = _scale_of(g8, f8)
+        sharp = _sharpness(f8, board, np.column_stack([(corners[:, 0] + 0.5) * fx - 0.5,
+                                                       (corners[:, 1] + 0.5) * fy - 0.5]))
+        if "sharpness_px" in sharp:
+            sharp["sharpness_px"] /= fx
+    else:  # found on a downscaled copy: the edges are measured at full resolution (2 ms at
+        # 12 MP); on the copy the resampling widens them (3.9 vs 2.6 px at 1280x960)
+        sharp = _sharpness(g8, board, corners)
     quality.update(sharp)
     quality["time_s"] = time.perf_counter() - t0
     det.found = True
