@@ -272,3 +272,26 @@ def test_hole_board_stage_uses_amplitude_and_cross_checks(tmp_path):
     cv2.imwrite(str(p), (img.astype(np.float64) * 1.01).astype(np.uint16))
     ds2 = detect_set(load_capture_set(tmp_path / "set"), board, jobs=1, progress=False, cache=cache)
     assert ds2.reused == 4  # rgb+ir+depth of 0001, rgb of 0000
+
+
+def test_cli_detect_keeps_other_cameras_and_another_sets_file(capture, tmp_path, run_cli):
+    """`-o` names a detections file: --cameras rgb keeps its IR entries; a file made from
+    another set is not replaced without --force."""
+    import json
+    import shutil
+
+    out = tmp_path / "d.json"
+    spec = BOARD.spec
+    assert run_cli("detect", capture, "--board", spec, "-o", out)[0] == 0
+    assert len(json.loads(out.read_text())["detections"]) == 12
+    code, _, err = run_cli("detect", capture, "--board", spec, "-o", out, "--cameras", "rgb")
+    assert code == 0 and "kept the 6 detections of ir" in err
+    d = json.loads(out.read_text())["detections"]
+    assert [(x["view"], x["camera"]) for x in d][:4] == [("0000", "rgb"), ("0000", "ir"), ("0001", "rgb"),
+                                                        ("0001", "ir")]
+    other = tmp_path / "other"
+    shutil.copytree(capture, other)
+    before = out.read_bytes()
+    code, _, err = run_cli("detect", other, "--board", spec, "-o", out)
+    assert code == 1 and "holds the detections of another set" in err and out.read_bytes() == before
+    assert run_cli("detect", other, "--board", spec, "-o", out, "--force")[0] == 0

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         upsample: Optional[float] = typer.Option(None, "--upsample", min=0.05,
                                                  help="Resampling factor for the grid search (default: automatic)."),
         refine: str = typer.Option("saddle", "--refine", help="Corner refinement: saddle or none."),
-        force: bool = typer.Option(False, "--force", help="Overwrite existing debug images."),
+        force: bool = typer.Option(False, "--force", help="Overwrite existing debug images, or a detections file of another set."),
         json_out: bool = typer.Option(False, "--json", help="Print the per-view summary as JSON."),
     ) -> None:
         detect_cli(capture_set, board=board, output=output, debug_images=debug_images, jobs=jobs,
@@ -59,6 +59,10 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
         raise UsageError(f"{output}: is a folder; -o takes the detections file path")
     check_output_file(output, force=True)  # fail before detecting: a path under a file, ...
     check_detections_target(output)
+    previous = _previous_detections(output)
+    if previous is not None and not force and not _same_set(previous, cs):
+        raise InputError(f"{output}: holds the detections of another set ({previous.root}); refusing to "
+                         f"replace them (give -o another file name, or --force)")
     if not any(v.path(c) is not None for v in cs.views for c in (cams or ("rgb", "ir", "depth"))):
         raise InputError(f"{cs.root}: no image files in {', '.join(f.name + '/' for f in cs.folders.values())}")
     if debug_images is not None and debug_images.exists() and not debug_images.is_dir():
@@ -75,6 +79,16 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
                     raise InputError(f"{t}: already exists (use --force to replace it)")
     ds = detect_set(cs, b, cameras=cams, cache=None if no_cache else output, jobs=jobs,
                     progress=show_progress(), upsample=upsample, refine=refine)
+    if cams and previous is not None and previous.board.spec == b.spec and previous.options == ds.options \
+            and _same_set(previous, cs):
+        # --cameras runs a subset: the other cameras' detections in the file are kept
+        kept = [d for d in previous.detections if d.camera not in cams]
+        if kept:
+            order = {v.stem: i for i, v in enumerate(cs.views)}
+            ds.detections = sorted(ds.detections + kept, key=lambda d: (
+                order.get(d.view, len(order)), ("rgb", "ir", "depth").index(d.camera)))
+            info(f"kept the {len(kept)} detections of {', '.join(sorted({d.camera for d in kept}))} "
+                 f"already in {output}")
     if not ds.detections:
         raise InputError(f"{cs.root}: nothing to detect a {b.kind} in (a checkerboard is found in rgb/ and "
                          f"ir/ images, a hole board also in depth/)")
@@ -101,6 +115,31 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
         first = next((d.error for d in ds.detections if d.error), "")
         raise SolveError(f"{cs.root}: board {b.spec} found in none of the {len(ds.detections)} images"
                          + (f" (first: {first})" if first else ""))
+
+
+def _previous_detections(path: Path):
+    """The DetectionSet already at ``path``, or None (absent or unreadable: it is rebuilt)."""
+    from ..detect.stage import DetectionSet
+    from ..errors import InputError
+
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    try:
+        return DetectionSet.load(path)
+    except InputError:
+        return None
+
+
+def _same_set(previous, cs) -> bool:
+    """Whether a detections file was made from capture set ``cs``: its root is this folder, or
+    (a relative root written from another working directory) it names the same image files."""
+    root = Path(previous.root) if previous.root else None
+    if root is not None and root.resolve() == Path(cs.root).resolve():
+        return True
+    if root is not None and root.is_dir():
+        return False  # another folder that exists
+    now = {p.name for v in cs.views for p in (v.rgb, v.ir, v.depth) if p is not None}
+    return bool(now & {Path(d.image_path).name for d in previous.detections if d.image_path})
 
 
 def write_debug_images(ds, folder: Path, *, force: bool = False) -> list[Path]:
