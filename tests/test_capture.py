@@ -96,3 +96,29 @@ def test_real_sets_load(name, cameras, n):
     cs = load_capture_set(real_set(name))
     assert cs.cameras == cameras and len(cs.views) == n and not cs.problems
     assert not check_sizes(cs)
+
+
+def test_decoder_messages_stay_off_stderr(tmp_path, capfd):
+    """A truncated PNG: libpng's own 'Read Error' line does not reach stderr, only tofcal's
+    one-line error (raised); a good image afterwards still reads, stderr still works."""
+    import sys
+
+    import cv2
+    import numpy as np
+
+    from tofcal.capture import read_image
+    from tofcal.errors import InputError
+
+    good = tmp_path / "good.png"
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(good), rng.integers(0, 65535, (120, 160)).astype(np.uint16))
+    data = good.read_bytes()
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(data[: len(data) // 3])
+    capfd.readouterr()
+    with pytest.raises(InputError, match="unreadable or truncated"):
+        read_image(bad)
+    assert read_image(good).shape == (120, 160)
+    print("still here", file=sys.stderr)
+    err = capfd.readouterr().err
+    assert "libpng" not in err and "still here" in err

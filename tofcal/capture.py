@@ -13,7 +13,9 @@ are collected as one-line messages naming the file; loading never stops at the f
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,7 +178,8 @@ def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
         if img.dtype.kind not in "fui" or img.ndim not in (2, 3):
             raise InputError(f"{path}: expected a 2-D numeric array, got {img.dtype} of shape {img.shape}")
     else:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        with _decoder_messages_silenced():
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise InputError(f"{path}: unreadable or truncated image")
     if img.ndim == 3 and img.shape[2] == 4:
@@ -193,6 +196,33 @@ def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
     if img.size == 0:
         raise InputError(f"{path}: image has no pixels")
     return img
+
+
+@contextlib.contextmanager
+def _decoder_messages_silenced():
+    """Keep libpng / libtiff messages ("libpng error: Read Error", OpenCV [ WARN] lines) off
+    stderr while one image is decoded: a bad file gets tofcal's one-line error instead."""
+    import cv2
+
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    fd = 2  # the C stderr the decoders write to (sys.stderr may be a Python-level capture)
+    try:
+        saved = os.dup(fd)
+    except OSError:  # no fd 2: nothing to hide
+        saved = None
+    try:
+        if saved is not None:
+            with contextlib.suppress(Exception):
+                sys.stderr.flush()
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        if saved is not None:
+            os.dup2(saved, fd)
+            os.close(saved)
+        cv2.utils.logging.setLogLevel(level)
 
 
 def read_depth(path: str | os.PathLike, *, unit_mm: float = 1.0) -> np.ndarray:

@@ -23,8 +23,9 @@ def register(app: typer.Typer) -> None:
         jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes (default: all cores)."),
         cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated subset of rgb,ir,depth."),
         no_cache: bool = typer.Option(False, "--no-cache", help="Detect every image again."),
-        upsample: Optional[float] = typer.Option(None, "--upsample", min=0.05,
-                                                 help="Resampling factor for the grid search (default: automatic)."),
+        upsample: Optional[float] = typer.Option(None, "--upsample", min=0.05, max=8.0,
+                                                 help="Resampling factor for the grid search, 0.05-8 "
+                                                      "(default: automatic)."),
         refine: str = typer.Option("saddle", "--refine", help="Corner refinement: saddle or none."),
         force: bool = typer.Option(False, "--force", help="Overwrite existing debug images, or a detections file of another set."),
         json_out: bool = typer.Option(False, "--json", help="Print the per-view summary as JSON."),
