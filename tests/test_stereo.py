@@ -298,3 +298,44 @@ def test_leverages_in_chunks_equal_the_whole_product():
     full = np.einsum("ij,ij->i", J.toarray() @ Ainv, J.toarray())
     np.testing.assert_allclose(_leverages(J, Ainv, chunk_rows=128), full, rtol=1e-10, atol=1e-12)
     assert abs(full.sum() - 40) < 1e-8  # trace of the hat matrix = number of parameters
+
+
+@pytest.mark.parametrize("spec", ["checkerboard:9x6:40", "checkerboard:7x7:40"])
+def test_ir_grids_labelled_rotated_against_rgb_are_relabelled(spec):
+    """A board near the canonical-order limit can get its IR grid labelled a half (square:
+    quarter) turn off the RGB one; only the right labelling gives one camera-to-camera
+    rotation in every view, so it is found and undone and the solve still meets the goals."""
+    from tofcal.solve.stereo import _rotated_ids, reconcile_ir_order
+
+    board = Board.parse(spec)
+    views, rig = make_ideal(board, n_views=12, seed=3)
+    truth = [dict(zip(v.tof_ids.tolist(), map(tuple, v.tof_px))) for v in views]
+    from tofcal.solve.stereo import _init_intrinsics
+
+    obj = board.object_points()
+    # per-camera intrinsics from a first single calibration: the IR labelling does not change them
+    rough = tuple(_init_intrinsics([obj[getattr(v, f"{c}_ids")] for v in views],
+                                   [getattr(v, f"{c}_px") for v in views], SIZES[f"{c}_size"], lens_model="opencv5",
+                                   fix_k3=False, fix_tangential=False, name=c) for c in ("rgb", "tof"))
+    assert reconcile_ir_order(views, board, *rough) == []  # consistent labels are left alone
+    # a majority of the views turned: still undone (the rig rotation, not a vote, decides)
+    turns = {i: (1 if board.cols == board.rows and i % 4 == 2 else 2) for i in range(0, 12, 2)}
+    turns.update({1: 2, 3: 2})
+    for i, t in turns.items():
+        ids = _rotated_ids(views[i].tof_ids, board.cols, board.rows, t)
+        o = np.argsort(ids)
+        views[i].tof_ids, views[i].tof_px = ids[o], views[i].tof_px[o]
+    msgs = reconcile_ir_order(views, board, *rough)
+    assert len(msgs) == len(turns) and all("IR corner ids relabelled" in m for m in msgs)
+    for v, tr in zip(views, truth):
+        assert dict(zip(v.tof_ids.tolist(), map(tuple, v.tof_px))) == tr, v.view
+    # calibrate_stereo does it itself, with the intrinsics it starts from
+    views, rig = make_ideal(board, n_views=12, seed=3)
+    for i, t in turns.items():
+        ids = _rotated_ids(views[i].tof_ids, board.cols, board.rows, t)
+        o = np.argsort(ids)
+        views[i].tof_ids, views[i].tof_px = ids[o], views[i].tof_px[o]
+    res = calibrate_stereo(views, board, **SIZES)
+    assert sum("IR corner ids relabelled" in w for w in res.warnings) == len(turns)
+    e = _errors(res, rig)
+    assert e["t_mm"] < 0.5 and e["r_deg"] < 0.05, e

@@ -100,6 +100,92 @@ def stereo_views(capture_set, detections, *, use_depth: bool, exclude=()):
     return views, rgb_size, tof_size, depth_shapes
 
 
+def _rotated_ids(ids: np.ndarray, cols: int, rows: int, quarter_turns: int) -> np.ndarray:
+    """Grid ids of the same points labelled from the board turned by ``quarter_turns`` x 90 deg
+    (a half turn for any grid; quarter turns for square grids only)."""
+    c, r = ids % cols, ids // cols
+    q = quarter_turns % 4
+    if q == 2:
+        c, r = cols - 1 - c, rows - 1 - r
+    elif q:
+        if cols != rows:
+            raise ValueError("a quarter turn needs a square grid")
+        for _ in range(q):
+            c, r = r, cols - 1 - c
+    return (r * cols + c).astype(int)
+
+
+def _rough_rotation(obj: np.ndarray, px: np.ndarray, cam: CameraModel) -> np.ndarray | None:
+    """R_cam_board of one view from a planar PnP (IPPE) with rough intrinsics, or None."""
+    import cv2
+
+    if len(px) < 4:
+        return None
+    try:
+        ok, rvec, _ = cv2.solvePnP(np.asarray(obj, np.float64), np.asarray(px, np.float64), cam.K,
+                                   np.asarray(cam.dist, np.float64), flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return None
+    return cv2.Rodrigues(rvec)[0] if ok else None
+
+
+def reconcile_ir_order(views: list[StereoView], board: Board, rgb_cam: CameraModel,
+                       tof_cam: CameraModel) -> list[str]:
+    """Make the IR corner ids of every view name the same physical corners as the RGB ones.
+
+    Each camera canonicalizes its grid on its own (tofcal.detect.checkerboard.canonical_order);
+    a board rolled near 90 deg in the image (or a ToF mounted rolled against the RGB) can be
+    canonicalized differently in the two, the IR grid labelled turned by 180 deg (any quarter
+    turn for a square grid). Only the right labelling makes the rotation between the cameras,
+    R_rgb_board R_tof_board^T from a rough PnP per view (``rgb_cam`` / ``tof_cam``: rough
+    intrinsics are enough), the same in every view: a turned labelling adds a half turn about
+    the board normal, which points elsewhere in every view. The labelling of each view that
+    agrees best with the most consistent reference is kept (a minority or a majority of
+    turned views alike). Returns one warning per relabelled view; ``views`` change in place.
+    """
+    from ..geometry import rotation_angle_deg
+
+    cols, rows = board.cols, board.rows
+    obj = board.object_points()
+    turns_all = (0, 1, 2, 3) if cols == rows else (0, 2)
+    cand: dict[int, dict[int, np.ndarray]] = {}
+    for i, v in enumerate(views):
+        if v.rgb_ids is None or v.tof_ids is None or len(v.rgb_ids) < 4 or len(v.tof_ids) < 4:
+            continue
+        R_rgb = _rough_rotation(obj[v.rgb_ids], v.rgb_px, rgb_cam)
+        if R_rgb is None:
+            continue
+        rel = {}
+        for t in turns_all:
+            R_tof = _rough_rotation(obj[_rotated_ids(np.asarray(v.tof_ids, int), cols, rows, t)], v.tof_px, tof_cam)
+            if R_tof is not None:
+                rel[t] = R_rgb @ R_tof.T
+        if 0 in rel:
+            cand[i] = rel
+    if len(cand) < 3:
+        return []
+
+    def fit(ref: np.ndarray) -> tuple[float, dict[int, tuple[int, float]]]:
+        best = {i: min(((t, rotation_angle_deg(R, ref)) for t, R in rel.items()), key=lambda x: x[1])
+                for i, rel in cand.items()}
+        return float(np.median([a for _, a in best.values()])), best
+
+    score, best = min((fit(R) for rel in cand.values() for R in rel.values()), key=lambda x: x[0])
+    if score > 10.0:
+        return []  # no consistent rig rotation (rough intrinsics too far off?): leave as detected
+    out = []
+    for i, (t, ang) in best.items():
+        if t == 0 or ang > 15.0 or rotation_angle_deg(cand[i][0], cand[i][t]) < 30.0:
+            continue
+        v = views[i]
+        ids = _rotated_ids(np.asarray(v.tof_ids, int), cols, rows, t)
+        order = np.argsort(ids, kind="stable")
+        v.tof_ids, v.tof_px = ids[order], np.asarray(v.tof_px, float)[order]
+        out.append(f"view {v.view}: the IR grid was labelled turned by {t * 90} deg against the RGB one "
+                   f"(board rolled near the canonical-order limit); IR corner ids relabelled to match")
+    return out
+
+
 @dataclass
 class StereoResult:
     """What :func:`calibrate_stereo` found.
@@ -349,6 +435,8 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
         if tuple(cam.image_size) != tuple(size):
             raise InputError(f"{nm} intrinsics are for {cam.image_size[0]}x{cam.image_size[1]} images, "
                              f"the images are {size[0]}x{size[1]}")
+    # the IR labelling against the RGB one (single-camera intrinsics do not depend on it)
+    warnings += reconcile_ir_order(used, board, rgb_init, tof_init)
 
     # --- per-view poses and the extrinsics to start from -----------------------------------------
     pose_rgb: dict[str, tuple[np.ndarray, np.ndarray]] = {}
