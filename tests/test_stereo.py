@@ -339,3 +339,23 @@ def test_ir_grids_labelled_rotated_against_rgb_are_relabelled(spec):
     assert sum("IR corner ids relabelled" in w for w in res.warnings) == len(turns)
     e = _errors(res, rig)
     assert e["t_mm"] < 0.5 and e["r_deg"] < 0.05, e
+
+
+def test_corner_outliers_are_rejected_and_reported():
+    """Two RGB corners 3 px off in one view, one IR corner 2 px off in another: dropped
+    (each beyond 5 sigma of its view's noise), named in the warnings and the per-view rows,
+    and the extrinsics stay at the goals; clean views lose nothing."""
+    views, rig = make_ideal(BOARD, n_views=12, seed=5)
+    views[3].rgb_px = views[3].rgb_px.copy()
+    views[3].rgb_px[[10, 30]] += [3.0, -2.0]
+    views[7].tof_px = views[7].tof_px.copy()
+    views[7].tof_px[5] += [0.0, 2.0]
+    res = calibrate_stereo(views, BOARD, **SIZES)
+    assert res.info["rejected_points"] == {"rgb": {views[3].view: 2}, "tof": {views[7].view: 1}}
+    assert any("rejected 2 RGB corner observations" in w for w in res.warnings), res.warnings
+    assert len(res.residuals["rgb"][views[3].view]) == BOARD.n_points - 2
+    e = _errors(res, rig)
+    assert e["t_mm"] < 0.5 and e["r_deg"] < 0.05, e
+    d = results_dict(res, BOARD)
+    rows = {p["view"]: p for p in d["cameras"]["rgb"]["per_view"]}
+    assert rows[views[3].view]["n_rejected"] == 2 and "n_rejected" not in rows[views[4].view]

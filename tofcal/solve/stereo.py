@@ -585,6 +585,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
     estimated = [k for k in ("rgb", "tof", "depth") if k not in weights]
     passes: list[dict[str, Any]] = []
     n_outliers = 0
+    rejected_pts: dict[str, dict[str, int]] = {"rgb": {}, "tof": {}}
     info_lm = None
     for pass_no in range(5):
         w = {k: 1.0 / sig[k] for k in sig}
@@ -594,6 +595,33 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
                              f"{info_lm.cost:.6g}, initial {info_lm.initial_cost:.6g})")
         r, new = _residual_sigmas(st, data, lay, w, per_view=per_view_weights)
         passes.append({"sigmas": dict(pooled), "cost": info_lm.cost, "iterations": info_lm.iterations})
+        if pass_no == 0 and outlier_sigma > 0:
+            # corner observations farther than outlier_sigma x sigma (the point distance; 5
+            # sigma: 4e-6 of Gaussian points), as the single-camera solve drops them (it had no
+            # corner rejection: the corners a single solve rejected came back in the joint one)
+            pw = P.point_weights(w, data, V)
+            for cam in ("rgb", "tof"):
+                a = 0 if cam == "rgb" else data.n_rows[0]  # after any RGB rows just dropped
+                vi = getattr(data, f"{cam}_vi")
+                if cam not in new or not len(vi):
+                    continue
+                px = r[a:a + 2 * len(vi)].reshape(-1, 2) / pw[cam][:, None]
+                e = np.hypot(px[:, 0], px[:, 1])
+                # each view's sigma from its median point distance (Rayleigh: median = 1.1774
+                # sigma): the joint pose of a view is a compromise with the depth residuals,
+                # which widens all its RGB residuals alike, so a pooled sigma (the rule of the
+                # single-camera solve) would drop whole noisy views (primesense 0012: 8 of 48)
+                # (and never below the pooled one: a view's median of ~50 points can be 20 % low)
+                med = np.array([np.median(e[vi == i]) if np.any(vi == i) else np.inf for i in range(V)])
+                keep = e <= outlier_sigma * (np.maximum(med, np.median(e)) / 1.1774)[vi]
+                if keep.all():
+                    continue
+                for i in np.unique(vi[~keep]):
+                    rejected_pts[cam][used[i].view] = int(np.sum(~keep & (vi == i)))
+                for f in ("X", "uv", "vi"):
+                    setattr(data, f"{cam}_{f}", getattr(data, f"{cam}_{f}")[keep])
+                r, new = _residual_sigmas(st, data, lay, w, per_view=per_view_weights)
+                pw = P.point_weights(w, data, V)
         if pass_no == 0 and use_depth and outlier_sigma > 0 and "depth" in new:
             nr = sum(data.n_rows[:2])
             pw = P.point_weights(w, data, V)["depth"]
@@ -610,6 +638,11 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
                 pooled[k], sig[k] = new[k]
         if change < 0.02 and pass_no > 0:
             break
+    for cam, per in rejected_pts.items():
+        if per:
+            warnings.append(f"rejected {sum(per.values())} {'RGB' if cam == 'rgb' else 'IR'} corner observations "
+                            f"as outliers (> {outlier_sigma:g} sigma) in {len(per)} view"
+                            f"{'s' if len(per) > 1 else ''} ({', '.join(f'{v}: {n}' for v, n in per.items())})")
     w = {k: 1.0 / sig[k] for k in sig}
     st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=max_iterations)
     if not info_lm.converged:
@@ -684,6 +717,7 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
         "passes": passes, "n_params": lay.n, "n_residuals": int(len(r)),
         "n_residuals_per_block": {"rgb": n_rgb_rows, "tof": n_tof_rows, "depth": int(len(res_d))},
         "variance_factor": var_factor, "depth_outliers_dropped": n_outliers,
+        "rejected_points": rejected_pts,
         "depth_only_tof": depth_only, "use_depth": use_depth, "weights_estimated": estimated,
         "depth_samples": {k: s.counts for k, s in samples.items()},
         "plane_rms_mm": {k: s.plane.rms_mm for k, s in samples.items() if s.plane is not None},
@@ -792,7 +826,8 @@ def results_dict(res: StereoResult, board: Board, *, provenance: dict[str, Any] 
         rows = []
         for v in order:
             if v in per:
-                rows.append(per_view_entry(v, per[v]))
+                rows.append(per_view_entry(v, per[v], n_rejected=res.info.get("rejected_points", {})
+                                           .get(key, {}).get(v, 0)))
             else:
                 reason = res.excluded.get(v, "no detection" if v in res.views else "not used")
                 rows.append(per_view_entry(v, np.zeros((0, 2)), excluded=True, reason=reason))
