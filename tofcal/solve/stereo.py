@@ -165,17 +165,26 @@ def reconcile_ir_order(views: list[StereoView], board: Board, rgb_cam: CameraMod
     if len(cand) < 3:
         return []
 
-    def fit(ref: np.ndarray) -> tuple[float, dict[int, tuple[int, float]]]:
-        best = {i: min(((t, rotation_angle_deg(R, ref)) for t, R in rel.items()), key=lambda x: x[1])
-                for i, rel in cand.items()}
-        return float(np.median([a for _, a in best.values()])), best
-
-    score, best = min((fit(R) for rel in cand.values() for R in rel.values()), key=lambda x: x[0])
-    if score > 10.0:
+    # every candidate rotation against every other one at once: angle from the trace
+    keys = [(i, t) for i, rel in cand.items() for t in rel]
+    Rs = np.array([cand[i][t] for i, t in keys])
+    cosang = (np.einsum("aji,bji->ab", Rs, Rs) - 1.0) / 2.0
+    ang = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))  # (M, M)
+    view_of = np.array([i for i, _ in keys])
+    views_idx = list(cand)
+    # for a reference candidate: each view's best labelling and its angle; score = median
+    per_view = np.stack([np.where(view_of[None, :] == i, ang, np.inf).min(axis=1) for i in views_idx], axis=1)
+    ref = int(np.argmin(np.median(per_view, axis=1)))
+    if float(np.median(per_view[ref])) > 10.0:
         return []  # no consistent rig rotation (rough intrinsics too far off?): leave as detected
+    best = {}
+    for i in views_idx:
+        cols_i = np.flatnonzero(view_of == i)
+        j = cols_i[int(np.argmin(ang[ref, cols_i]))]
+        best[i] = (keys[j][1], float(ang[ref, j]))
     out = []
-    for i, (t, ang) in best.items():
-        if t == 0 or ang > 15.0 or rotation_angle_deg(cand[i][0], cand[i][t]) < 30.0:
+    for i, (t, a) in best.items():
+        if t == 0 or a > 15.0 or rotation_angle_deg(cand[i][0], cand[i][t]) < 30.0:
             continue
         v = views[i]
         ids = _rotated_ids(np.asarray(v.tof_ids, int), cols, rows, t)
@@ -620,7 +629,9 @@ def calibrate_stereo(views: list[StereoView], board: Board, *, rgb_size: tuple[i
                     rejected_pts[cam][used[i].view] = int(np.sum(~keep & (vi == i)))
                 for f in ("X", "uv", "vi"):
                     setattr(data, f"{cam}_{f}", getattr(data, f"{cam}_{f}")[keep])
-                r, new = _residual_sigmas(st, data, lay, w, per_view=per_view_weights)
+                # the residual rows go with their points (x, y per point, in data order); the
+                # sigmas are re-estimated by the next pass
+                r = np.concatenate([r[:a], r[a:a + 2 * len(vi)][np.repeat(keep, 2)], r[a + 2 * len(vi):]])
                 pw = P.point_weights(w, data, V)
         if pass_no == 0 and use_depth and outlier_sigma > 0 and "depth" in new:
             nr = sum(data.n_rows[:2])
