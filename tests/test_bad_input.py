@@ -370,3 +370,20 @@ def test_outputs_are_never_written_into_the_image_folders(tmp_path, run_cli, syn
         code, _, err = run_cli(*args)
         assert code == 1 and "an image folder of the set" in _one_error_line(err), (args, err)
     assert sorted(p.name for p in root.rglob("*")) == before
+
+
+def test_rig_toml_typos_are_reported_and_the_board_error_names_the_file(tmp_path, run_cli, synth_set):
+    """An unknown rig.toml key is a warning naming it (it was silently ignored), and without a
+    board the error names the rig.toml that lacks it; an unknown --depth-model is a usage error."""
+    root = _copy(synth_set, tmp_path / "typo")
+    (root / "rig.toml").write_text('boardd = "checkerboard:9x6:40"\n[depth]\nunit_mm = 1.0\nknd = "z"\n')
+    code, _, err = run_cli("calibrate", "single", root, "-o", tmp_path / "c.json")
+    assert code == 1
+    assert (f"set 'board' in {root / 'rig.toml'} (it has no 'board' key; unknown keys: 'boardd', "
+            "'depth.knd')") in _one_error_line(err)
+    code, _, err = run_cli("detect", root, "--board", BOARD, "-o", tmp_path / "d.json")
+    assert code == 0
+    assert "unknown key 'boardd' ignored" in err and "unknown key 'depth.knd' ignored" in err
+    code, _, err = run_cli("calibrate", "stereo", root, "--board", BOARD, "-o", tmp_path / "s.json",
+                           "--depth-model", "cubic")
+    assert code == 2 and "unknown depth model 'cubic'" in err and not (tmp_path / "s.json").exists()

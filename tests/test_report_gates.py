@@ -134,6 +134,11 @@ def test_gates_file(tmp_path):
     p.write_text("fail_if = [\n")
     with pytest.raises(InputError, match="not valid TOML"):
         read_gates_file(p)
+    p.write_text('fail_if = "rms_px>+10%"\n')  # one gate without the brackets
+    assert read_gates_file(p) == ["rms_px>+10%"]
+    p.write_text("fail_if = 3\n")
+    with pytest.raises(InputError, match="'fail_if' must be a list of gate strings"):
+        read_gates_file(p)
 
 
 def _golden_candidate():

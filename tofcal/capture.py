@@ -53,6 +53,11 @@ class RigConfig:
     depth_kind_given: bool = False
     priors: dict[str, dict[str, Any]] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
+    unknown: list[str] = field(default_factory=list)  # keys tofcal does not read (typos)
+
+
+#: what rig.toml may hold (docs/capture-format.md); [check] is capture-check's thresholds
+RIG_KEYS = {"board": None, "depth": ("unit_mm", "kind"), "priors": None, "check": None}
 
 
 @dataclass
@@ -106,8 +111,10 @@ def read_rig_toml(path: Path) -> RigConfig:
     priors = raw.get("priors", {})
     if not isinstance(priors, dict):
         raise InputError(f"{path}: field 'priors' must be a table")
+    unknown = [k for k in raw if k not in RIG_KEYS]
+    unknown += [f"depth.{k}" for k in depth if k not in RIG_KEYS["depth"]]
     return RigConfig(board=board, depth_unit_mm=float(unit), depth_kind=kind,
-                     depth_kind_given="kind" in depth, priors=priors, raw=raw)
+                     depth_kind_given="kind" in depth, priors=priors, raw=raw, unknown=unknown)
 
 
 def load_capture_set(root: str | os.PathLike) -> CaptureSet:
@@ -129,6 +136,9 @@ def load_capture_set(root: str | os.PathLike) -> CaptureSet:
         raise InputError(f"{root}: no rgb/, ir/ (or amplitude/) or depth/ folder: not a capture set "
                          f"(see docs/capture-format.md)")
     config = read_rig_toml(root / "rig.toml") if (root / "rig.toml").is_file() else RigConfig()
+    for k in config.unknown:
+        problems.append(f"{root / 'rig.toml'}: unknown key {k!r} ignored (known: board, depth.unit_mm, "
+                        f"depth.kind, priors, check)")
     by_cam: dict[str, dict[str, Path]] = {}
     for cam, folder in folders.items():
         files: dict[str, Path] = {}

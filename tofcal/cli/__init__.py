@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE if e.exit_code == 2 else int(e.exit_code)
         if debug:
             raise
-        err.print(f"tofcal: internal error: {type(e).__name__}: {e} (run with --debug for the traceback)",
+        err.print(f"tofcal: internal error: {type(e).__name__}: {e} (run with `tofcal --debug ...` for the traceback)",
                   markup=False, highlight=False)
         return EXIT_ERROR
     return 0

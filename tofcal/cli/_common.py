@@ -67,13 +67,19 @@ def board_from_option(spec: str | None, capture_root: Path | None = None):
 
     if spec:
         return Board.parse(spec)
-    if capture_root is not None and (capture_root / "rig.toml").is_file():
-        from ..capture import read_rig_toml
+    from ..capture import read_rig_toml
 
+    if capture_root is not None and (capture_root / "rig.toml").is_file():
         cfg = read_rig_toml(capture_root / "rig.toml")
         if cfg.board:
             return Board.parse(cfg.board)
-    raise InputError("no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in SET/rig.toml")
+    where = (capture_root / "rig.toml") if capture_root is not None else Path("SET/rig.toml")
+    has = ""
+    if capture_root is not None and where.is_file():
+        typos = ", ".join(repr(k) for k in read_rig_toml(where).unknown)
+        has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
+    raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
+                     f"{where}{has}")
 
 
 def check_detections_target(path: str | Path, option: str = "-o") -> None:

@@ -90,8 +90,13 @@ def read_gates_file(path: str | os.PathLike) -> list[str]:
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML ({e})") from None
     gates = data.get("fail_if")
-    if not isinstance(gates, list) or not all(isinstance(g, str) for g in gates):
+    if gates is None:
         raise InputError(f"{path}: missing field 'fail_if' (a list of gate strings such as \"rms_px>+10%\")")
+    if isinstance(gates, str):
+        gates = [gates]  # one gate written without the list brackets
+    if not isinstance(gates, list) or not all(isinstance(g, str) for g in gates):
+        raise InputError(f"{path}: field 'fail_if' must be a list of gate strings such as "
+                         f"[\"rms_px>+10%\"], got {type(gates).__name__}")
     return gates
 
 
