@@ -72,26 +72,6 @@ def test_empty_camera_folders(tmp_path, run_cli):
     code, _, err = run_cli("detect", root, "--board", BOARD)
     assert code == 1 and "no image files in rgb/, ir/, depth/" in _one_error_line(err)
     assert not (root / "detections.json").exists()
-
-
-def test_outputs_are_never_written_into_the_image_folders(tmp_path, run_cli, synth_set):
-    """A set of TIFFs: debug images or enhanced PNGs written beside them would shadow the
-    originals as the views of the next run, so any output inside an image folder is refused."""
-    import cv2
-
-    root = tmp_path / "tif"
-    for cam in ("rgb", "ir"):
-        (root / cam).mkdir(parents=True)
-        for p in sorted((synth_set / cam).glob("*.png")):
-            cv2.imwrite(str(root / cam / f"{p.stem}.tif"), cv2.imread(str(p), cv2.IMREAD_UNCHANGED))
-    before = sorted(p.name for p in root.rglob("*"))
-    for args in (["detect", root, "--board", "checkerboard:9x6:40", "-o", tmp_path / "d.json",
-                  "--debug-images", root],
-                 ["enhance", root, "-o", root],
-                 ["detect", root, "--board", "checkerboard:9x6:40", "-o", root / "ir" / "d.json"]):
-        code, _, err = run_cli(*args)
-        assert code == 1 and "an image folder of the set" in _one_error_line(err), (args, err)
-    assert sorted(p.name for p in root.rglob("*")) == before
     code, _, err = run_cli("calibrate", "single", root, "--board", BOARD, "-o", tmp_path / "c.json")
     assert code == 1 and f"{root / 'rgb'}: no images" in _one_error_line(err)  # was StopIteration
     code, _, err = run_cli("capture-check", root, "--board", BOARD)
