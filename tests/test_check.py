@@ -632,6 +632,11 @@ def test_hole_board_depth_leaves_the_holes_out():
     as_checker = depth_on_board(z, region, CAM)
     assert with_holes["inlier_fraction"] > 0.97 and with_holes["plane_rms_mm"] < 1.0
     assert as_checker["inlier_fraction"] < with_holes["inlier_fraction"] - 0.1
+    # a detection with holes missing (a partial grid) is handled the same way
+    part = Detection("v", "depth", True, CAM.image_size, np.arange(holes.n_points)[3:], pts[3:])
+    partial = depth_on_board(z, region, CAM, det=part, board=holes)
+    assert partial["inlier_fraction"] > 0.97
+    assert abs(partial["n_pixels"] - with_holes["n_pixels"]) <= 0.01 * with_holes["n_pixels"]
 
 
 def test_priors_from_results_file_and_inline_table(tmp_path):

@@ -285,11 +285,12 @@ def depth_on_board(depth_mm: np.ndarray, region: np.ndarray, camera: CameraModel
     if board is not None and det is not None and board.kind == "holes" and len(u):
         xy = board_coordinates(det, board, np.column_stack([u, v]).astype(float))
         if xy is not None:
-            # mm per px at the board from the detected grid (median neighbour spacing)
-            G = np.asarray(det.points_px, float).reshape(board.rows, board.cols, 2)
-            step = np.concatenate([np.linalg.norm(np.diff(G, axis=1), axis=2).ravel(),
-                                   np.linalg.norm(np.diff(G, axis=0), axis=2).ravel()])
-            mm_per_px = board.pitch_mm / max(float(np.median(step)), 1e-6)
+            # mm per px at the board centre: the area a pixel covers there (works for a
+            # detection with holes missing, unlike a grid reshape)
+            c = np.median(np.asarray(det.points_px, float), axis=0)
+            q = board_coordinates(det, board, np.array([c, c + [1.0, 0.0], c + [0.0, 1.0]]))
+            a, b = q[1] - q[0], q[2] - q[0]
+            mm_per_px = float(np.sqrt(abs(a[0] * b[1] - a[1] * b[0])))
             keep = board.on_plate(xy[:, 0], xy[:, 1]) & ~board.in_hole(
                 xy[:, 0], xy[:, 1], margin_mm=HOLE_EDGE_PX * mm_per_px)
             u, v = u[keep], v[keep]
