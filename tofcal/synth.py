@@ -585,11 +585,11 @@ def check_out_dir(out_dir: str | os.PathLike, *, force: bool = False) -> None:
 
 def _is_synth_set(folder: Path) -> bool:
     """True when ``folder`` holds a truth.json that ``synthesize`` wrote (kind "truth")."""
-    import json
+    from .formats.results import read_json
 
     try:
-        d = json.loads((folder / "truth.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+        d = read_json(folder / "truth.json")
+    except InputError:
         return False
     return isinstance(d, dict) and d.get("kind") == "truth"
 

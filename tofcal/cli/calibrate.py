@@ -178,10 +178,12 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
         warn(p)
     if depth_kind is not None and depth_kind not in ("z", "radial"):
         raise UsageError(f"--depth-kind must be z or radial, got {depth_kind!r}")
-    from ..solve.depth_model import REGISTRY
+    from ..solve.depth_model import get_model
 
-    if depth_model not in REGISTRY:  # a usage error, like --depth-kind (exit 2), before any work
-        raise UsageError(f"--depth-model: unknown depth model {depth_model!r}; known: {', '.join(REGISTRY)}")
+    try:  # a usage error, like --depth-kind (exit 2), before any work
+        get_model(depth_model)
+    except InputError as e:
+        raise UsageError(f"--depth-model: {e}") from None
     has_depth = "depth" in cs.folders and not no_depth
     kind = depth_kind or cs.config.depth_kind
     if has_depth and depth_kind is None and not cs.config.depth_kind_given:
