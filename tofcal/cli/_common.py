@@ -69,14 +69,13 @@ def board_from_option(spec: str | None, capture_root: Path | None = None):
         return Board.parse(spec)
     from ..capture import read_rig_toml
 
-    if capture_root is not None and (capture_root / "rig.toml").is_file():
-        cfg = read_rig_toml(capture_root / "rig.toml")
-        if cfg.board:
-            return Board.parse(cfg.board)
     where = (capture_root / "rig.toml") if capture_root is not None else Path("SET/rig.toml")
     has = ""
     if capture_root is not None and where.is_file():
-        typos = ", ".join(repr(k) for k in read_rig_toml(where).unknown)
+        cfg = read_rig_toml(where)
+        if cfg.board:
+            return Board.parse(cfg.board)
+        typos = ", ".join(repr(k) for k in cfg.unknown)
         has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
     raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
                      f"{where}{has}")
