@@ -109,3 +109,34 @@ def render_depth(board: Board, tof: CameraModel, R_tof_board, t_tof_board, depth
     model = get_model("scale_offset")
     meas = model.measured_from_true(np.asarray(depth_params, float), true) + rng.normal(0, sigma_mm, len(true))
     return meas.reshape(h, w)
+
+
+def two_camera_problem(rgb, tof, R_e, t_e, dm, R_v, t_v, rgb_obs, tof_obs, depth_obs, depth_kind, model, *,
+                       names, ext_free=True, rgb_free=None, tof_free=None, dm_free=None):
+    """(State, Data, Layout) of the rig problem (tofcal.solve._rig_problem) for the pair
+    ``rgb`` (reference) + ``tof`` from stereo-style arrays.
+
+    rgb_obs / tof_obs : (X (M, 3), uv (M, 2), vi (M,)); depth_obs : (pix, meas, vi);
+    R_e, t_e : R_rgb_tof, t_rgb_tof_mm; names : the intrinsics' parameter names.
+    Weights of this problem are keyed rgb, tof, tof.depth (see :data:`WEIGHT_KEYS`).
+    """
+    from tofcal.solve import _rig_problem as P
+
+    n = len(rgb)
+    st = P.State([np.asarray(rgb, float), np.asarray(tof, float)], np.stack([np.eye(3), R_e]),
+                 np.stack([np.zeros(3), t_e]), [np.zeros(0), np.asarray(dm, float)], R_v, t_v)
+    data = P.Data(["rgb", "tof"], ["opencv5" if n == 9 else "opencv8"] * 2,
+                  [P.Reproj(*rgb_obs), P.Reproj(*tof_obs)],
+                  [None, P.DepthObs(*depth_obs, depth_kind, model)])
+    lay = P.Layout.build(cameras=["rgb", "tof"],
+                         intr_free=[np.ones(n, bool) if rgb_free is None else rgb_free,
+                                    np.ones(n, bool) if tof_free is None else tof_free],
+                         intr_names=[list(names), list(names)], ext_free=[False, ext_free],
+                         dm_free=[np.zeros(0, bool), np.ones(model.n_params, bool) if dm_free is None else dm_free],
+                         dm_names=[[], list(model.param_names)], n_views=len(R_v))
+    return st, data, lay
+
+
+def rig_weights(w: dict) -> dict:
+    """Stereo block weights {rgb, tof, depth} -> the rig problem's {rgb, tof, tof.depth}."""
+    return {{"depth": "tof.depth"}.get(k, k): v for k, v in w.items()}

@@ -9,13 +9,14 @@ import json
 import numpy as np
 import pytest
 
-from stereo_sim import make_ideal
+from stereo_sim import make_ideal, rig_weights, two_camera_problem
 from tofcal.board import Board
 from tofcal.errors import SolveError
 from tofcal.geometry import rotation_angle_deg
-from tofcal.solve import _stereo_problem as P
+from tofcal.solve import _rig_problem as P
 from tofcal.solve.depth_model import get_model, max_abs_error
-from tofcal.solve.stereo import calibrate_stereo, plane_alignment, results_dict
+from tofcal.solve.rig import plane_alignment
+from tofcal.solve.stereo import calibrate_stereo, results_dict
 
 BOARD = Board.parse("checkerboard:9x6:40")
 SIZES = dict(rgb_size=(1280, 960), tof_size=(320, 240))
@@ -50,21 +51,18 @@ def test_jacobian_matches_central_differences(kind, model_name):
     rng = np.random.default_rng(3)
     model = get_model(model_name)
     V, M = 3, 8
-    st = P.State(np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05],
-                 np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
-                 Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]),
-                 np.r_[1.01, 12.0, 0.5][:model.n_params],
-                 Rotation.from_rotvec(rng.normal(size=(V, 3)) * 0.2).as_matrix(),
-                 rng.normal(size=(V, 3)) * 50 + [0, 0, 900])
+    R_v = Rotation.from_rotvec(rng.normal(size=(V, 3)) * 0.2).as_matrix()
+    t_v = rng.normal(size=(V, 3)) * 50 + [0, 0, 900]
     X = np.c_[rng.uniform(0, 300, (M * V, 2)), np.zeros(M * V)]
     vi = np.repeat(np.arange(V), M)
-    data = P.Data(X, rng.normal(size=(M * V, 2)) * 100 + 500, vi, X, rng.normal(size=(M * V, 2)) * 50 + 150, vi,
-                  rng.uniform(50, 250, (M * V, 2)), rng.uniform(800, 1000, M * V), vi, kind, model)
-    names = [str(i) for i in range(9)]
-    lay = P.Layout.build(rgb_free=np.ones(9, bool), tof_free=np.ones(9, bool), ext_free=True,
-                         dm_free=np.ones(model.n_params, bool), n_views=V, rgb_names=names,
-                         tof_names=names, dm_names=list(model.param_names))
-    w = {"rgb": 2.0, "tof": 3.0, "depth": 0.5}
+    st, data, lay = two_camera_problem(
+        np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05], np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
+        Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]),
+        np.r_[1.01, 12.0, 0.5][:model.n_params], R_v, t_v,
+        (X, rng.normal(size=(M * V, 2)) * 100 + 500, vi), (X, rng.normal(size=(M * V, 2)) * 50 + 150, vi),
+        (rng.uniform(50, 250, (M * V, 2)), rng.uniform(800, 1000, M * V), vi), kind, model,
+        names=[str(i) for i in range(9)])
+    w = rig_weights({"rgb": 2.0, "tof": 3.0, "depth": 0.5})
     _, J = P.evaluate(st, data, lay, w)
     J = J.toarray()
     Jn = np.zeros_like(J)
@@ -291,7 +289,7 @@ def test_leverages_in_chunks_equal_the_whole_product():
     """The chunked hat diagonal is exactly diag(J A^-1 J^T) (it only bounds the memory)."""
     import scipy.sparse as sp
 
-    from tofcal.solve.stereo import _leverages
+    from tofcal.solve.rig import leverages_dense as _leverages
 
     J = sp.random(900, 40, density=0.2, random_state=4, format="csr") + sp.eye(900, 40, format="csr")
     Ainv = np.linalg.inv((J.T @ J).toarray())
@@ -305,12 +303,13 @@ def test_ir_grids_labelled_rotated_against_rgb_are_relabelled(spec):
     """A board near the canonical-order limit can get its IR grid labelled a half (square:
     quarter) turn off the RGB one; only the right labelling gives one camera-to-camera
     rotation in every view, so it is found and undone and the solve still meets the goals."""
-    from tofcal.solve.stereo import _rotated_ids, reconcile_ir_order
+    from tofcal.solve.rig import rotated_ids as _rotated_ids
+    from tofcal.solve.stereo import reconcile_ir_order
 
     board = Board.parse(spec)
     views, rig = make_ideal(board, n_views=12, seed=3)
     truth = [dict(zip(v.tof_ids.tolist(), map(tuple, v.tof_px))) for v in views]
-    from tofcal.solve.stereo import _init_intrinsics
+    from tofcal.solve.rig import init_intrinsics as _init_intrinsics
 
     obj = board.object_points()
     # per-camera intrinsics from a first single calibration: the IR labelling does not change them

@@ -14,15 +14,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from stereo_sim import rig_weights, two_camera_problem
 from tofcal.board import Board
 from tofcal.solve import _kernels as K
-from tofcal.solve import _stereo_problem as P
+from tofcal.solve import _rig_problem as P
 from tofcal.solve.depth_model import get_model
-from tofcal.solve.stereo import _leverages, _residual_sigmas
+from tofcal.solve.rig import _residual_sigmas
+from tofcal.solve.rig import leverages_dense as _leverages
 
 RGB = np.r_[1100.0, 1102.0, 641.3, 478.6, -0.12, 0.08, 4e-4, -3e-4, -0.02]
 TOF = np.r_[262.0, 262.5, 160.7, 121.2, -0.18, 0.06, 6e-4, 4e-4, -0.01]
-W = {"rgb": 5.0, "tof": 3.0, "depth": 0.3}  # 1 / sigma: 0.2 px, 0.33 px, 3.3 mm
+W = rig_weights({"rgb": 5.0, "tof": 3.0, "depth": 0.3})  # 1 / sigma: 0.2 px, 0.33 px, 3.3 mm
 NAMES = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"]
 
 
@@ -40,7 +42,7 @@ def _problem(n_views: int, n_depth: int, *, seed: int = 0):
     centre = np.array([*board.centre_mm, 0.0])
     z = rng.uniform(650.0, 1100.0, n_views)
     t_v = np.c_[rng.uniform(-0.1, 0.1, (n_views, 2)) * z[:, None], z] - R_v @ centre
-    st = P.State(RGB.copy(), TOF.copy(), R_e, t_e, np.r_[1.008, 12.0], R_v, t_v)
+    dm = np.r_[1.008, 12.0]
     vi = np.repeat(np.arange(n_views), len(obj))
     X = np.tile(obj, (n_views, 1))
     P_rgb = np.einsum("mij,mj->mi", R_v[vi], X) + t_v[vi]
@@ -52,11 +54,9 @@ def _problem(n_views: int, n_depth: int, *, seed: int = 0):
     b = np.c_[xy, np.ones(len(xy))] @ R_e.T
     n = R_v[d_vi][:, :, 2]
     z_true = np.einsum("mi,mi->m", n, t_v[d_vi] - t_e) / np.einsum("mi,mi->m", n, b)
-    d_meas = model.measured_from_true(st.dm, z_true)
-    data = P.Data(X, uv_rgb, vi, X, uv_tof, vi, d_pix, d_meas, d_vi, "z", model)
-    lay = P.Layout.build(rgb_free=np.ones(9, bool), tof_free=np.ones(9, bool), ext_free=True,
-                         dm_free=np.ones(2, bool), n_views=n_views, rgb_names=NAMES, tof_names=NAMES,
-                         dm_names=list(model.param_names))
+    d_meas = model.measured_from_true(dm, z_true)
+    st, data, lay = two_camera_problem(RGB.copy(), TOF.copy(), R_e, t_e, dm, R_v, t_v, (X, uv_rgb, vi),
+                                       (X, uv_tof, vi), (d_pix, d_meas, d_vi), "z", model, names=NAMES)
     scale = np.ones(lay.n)
     scale[:lay.n_shared] = np.abs(np.r_[RGB, TOF, np.ones(6), 1.0, 10.0]) * 1e-3
     scale[lay.pose_cols[:, :3].ravel()] = 2e-3  # rad
@@ -107,19 +107,19 @@ def test_schur_lm_recovers_exact_data():
     truth, start, data, lay = _problem(5, 200, seed=2)
     st, info = P.solve_lm(start, data, lay, W)
     assert info.converged and info.cost < 1e-12 * info.initial_cost
-    np.testing.assert_allclose(st.rgb, truth.rgb, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(st.tof, truth.tof, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(st.t_e, truth.t_e, atol=1e-6)
-    np.testing.assert_allclose(st.dm, truth.dm, rtol=1e-8)
-    np.testing.assert_allclose(st.t_v, truth.t_v, atol=1e-6)
+    for a, b in zip(st.intr, truth.intr):
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(st.t_ref_cam_mm, truth.t_ref_cam_mm, atol=1e-6)
+    np.testing.assert_allclose(st.dm[1], truth.dm[1], rtol=1e-8)
+    np.testing.assert_allclose(st.t_ref_board_mm, truth.t_ref_board_mm, atol=1e-6)
 
 
 def _solve_peak_bytes(n_views: int, n_depth: int) -> tuple[int, int]:
     """tracemalloc peak of a solve's Jacobian work (LM iterations, the leverage-corrected
     sigmas, the covariance) above what was allocated before; and the data's bytes."""
     _, start, data, lay = _problem(n_views, n_depth, seed=3)
-    data_bytes = sum(a.nbytes for a in (data.rgb_X, data.rgb_uv, data.rgb_vi, data.tof_X, data.tof_uv,
-                                        data.tof_vi, data.d_pix, data.d_meas, data.d_vi))
+    data_bytes = sum(a.nbytes for o in data.reproj for a in (o.X, o.uv, o.vi))
+    data_bytes += sum(a.nbytes for a in (data.depth[1].pix, data.depth[1].meas, data.depth[1].vi))
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]

@@ -5,7 +5,14 @@ Layout (docs/capture-format.md)::
     SET/rgb/<stem>.<ext>     colour or grey, 8/16-bit, anything OpenCV reads
     SET/ir/<stem>.<ext>      ToF IR amplitude, 8/16-bit image or float .npy (or SET/amplitude/)
     SET/depth/<stem>.<ext>   ToF depth: uint16 PNG/TIFF in depth units (default mm, 0 = invalid) or float .npy
-    SET/rig.toml             optional: board, depth unit and kind, priors
+    SET/rig.toml             optional: board, depth unit and kind, priors, [cameras.<name>]
+
+With ``[cameras.<name>]`` tables in rig.toml the set is a rig of named cameras: a colour
+camera's images are in ``<name>/`` (key ``images``), a ToF camera's IR and depth in
+``ir/`` and ``depth/`` (keys ``ir``, ``depth``). Without them ``rgb/``, ``ir/``, ``depth/``
+mean cameras ``rgb`` (colour) and ``tof``. Files are addressed by *stream*: a colour
+camera's images are the stream named like the camera, the ToF camera's ``ir`` and
+``depth`` (a second ToF camera's ``<name>.ir`` and ``<name>.depth``).
 
 Problems found while loading (unpaired stems, unreadable files, mixed sizes, wrong dtypes)
 are collected as one-line messages naming the file; loading never stops at the first.
@@ -32,15 +39,49 @@ CAMERA_DIRS = {"rgb": ("rgb",), "ir": ("ir", "amplitude"), "depth": ("depth",)}
 
 @dataclass(frozen=True)
 class View:
-    """One pose of the board: the files that share a stem (any may be missing)."""
+    """One pose of the board: the files that share a stem, by stream key (any may be missing)."""
 
     stem: str
-    rgb: Path | None = None
-    ir: Path | None = None
-    depth: Path | None = None
+    files: dict[str, Path] = field(default_factory=dict)
 
-    def path(self, camera: str) -> Path | None:
-        return getattr(self, camera)
+    def path(self, stream: str) -> Path | None:
+        return self.files.get(stream)
+
+    @property
+    def rgb(self) -> Path | None:
+        return self.files.get("rgb")
+
+    @property
+    def ir(self) -> Path | None:
+        return self.files.get("ir")
+
+    @property
+    def depth(self) -> Path | None:
+        return self.files.get("depth")
+
+
+CAMERA_KINDS = ("color", "tof")
+#: stream keys a camera may not be named (they name the ToF streams)
+RESERVED_NAMES = ("ir", "depth", "amplitude")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera of a capture set.
+
+    kind : "color" | "tof"; streams : role -> stream key (a colour camera {"image": key},
+    a ToF camera {"ir": key, "depth": key}); lens_model : from rig.toml (None: not given).
+    """
+
+    name: str
+    kind: str
+    streams: dict[str, str]
+    lens_model: str | None = None
+
+    @property
+    def image_stream(self) -> str:
+        """The stream its board corners are detected in (colour images or ToF IR)."""
+        return self.streams["image" if self.kind == "color" else "ir"]
 
 
 @dataclass(frozen=True)
@@ -54,23 +95,47 @@ class RigConfig:
     priors: dict[str, dict[str, Any]] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
     unknown: list[str] = field(default_factory=list)  # keys tofcal does not read (typos)
+    cameras: tuple[CameraSpec, ...] = ()  # declared [cameras.*] (empty: the default layout)
+    folder_of: dict[str, str] = field(default_factory=dict)  # stream key -> folder name
 
 
 #: what rig.toml may hold (docs/capture-format.md); [check] is capture-check's thresholds
-RIG_KEYS = {"board": None, "depth": ("unit_mm", "kind"), "priors": None, "check": None}
+RIG_KEYS = {"board": None, "depth": ("unit_mm", "kind"), "priors": None, "check": None, "cameras": None}
+CAMERA_KEYS = {"color": ("kind", "images", "lens_model"), "tof": ("kind", "ir", "depth", "lens_model")}
 
 
 @dataclass
 class CaptureSet:
+    """A capture set: views paired by stem, the folders found (by stream key) and the rig.
+
+    rig : the cameras (declared in rig.toml, or ``rgb`` + ``tof`` for the default layout),
+    only those with at least one folder present; stream_types : stream key -> the kind of
+    image it holds, "rgb" (colour), "ir" or "depth" (what the detectors are told).
+    """
+
     root: Path
     views: list[View]
     config: RigConfig
     problems: list[str] = field(default_factory=list)
     folders: dict[str, Path] = field(default_factory=dict)
+    rig: list[CameraSpec] = field(default_factory=list)
+    stream_types: dict[str, str] = field(default_factory=dict)
 
     @property
     def cameras(self) -> list[str]:
-        return [c for c in ("rgb", "ir", "depth") if c in self.folders]
+        """The stream keys present (``rgb``, ``ir``, ``depth`` for the default layout)."""
+        return list(self.folders)
+
+    @property
+    def named(self) -> bool:
+        """The cameras are declared in rig.toml ([cameras.*])."""
+        return bool(self.config.cameras)
+
+    def camera(self, name: str) -> CameraSpec:
+        for c in self.rig:
+            if c.name == name:
+                return c
+        raise InputError(f"{self.root}: no camera {name!r} (cameras: {', '.join(c.name for c in self.rig)})")
 
     def stems(self, camera: str) -> list[str]:
         return [v.stem for v in self.views if v.path(camera) is not None]
@@ -113,8 +178,59 @@ def read_rig_toml(path: Path) -> RigConfig:
         raise InputError(f"{path}: field 'priors' must be a table")
     unknown = [k for k in raw if k not in RIG_KEYS]
     unknown += [f"depth.{k}" for k in depth if k not in RIG_KEYS["depth"]]
+    cameras, folder_of = _read_cameras(path, raw.get("cameras"))
     return RigConfig(board=board, depth_unit_mm=float(unit), depth_kind=kind,
-                     depth_kind_given="kind" in depth, priors=priors, raw=raw, unknown=unknown)
+                     depth_kind_given="kind" in depth, priors=priors, raw=raw, unknown=unknown,
+                     cameras=cameras, folder_of=folder_of)
+
+
+def _read_cameras(path: Path, table: Any) -> tuple[tuple[CameraSpec, ...], dict[str, str]]:
+    """The [cameras.<name>] tables of rig.toml (in file order) and {stream key: folder};
+    InputError naming rig.toml and the key for an unknown kind or key, a camera without a
+    table, or two streams on one folder."""
+    from .camera import LENS_MODELS
+
+    if table is None:
+        return (), {}
+    if not isinstance(table, dict) or not table:
+        raise InputError(f"{path}: field 'cameras' must hold [cameras.<name>] tables")
+    n_tof = sum(1 for t in table.values() if isinstance(t, dict) and t.get("kind") == "tof")
+    specs, folder_of, owner = [], {}, {}
+    for name, t in table.items():
+        where = f"{path}: field 'cameras.{name}"
+        if not isinstance(t, dict):
+            raise InputError(f"{where}' must be a table ([cameras.{name}])")
+        if not name or any(ch in name for ch in "/\\. ") or name in RESERVED_NAMES:
+            raise InputError(f"{where}': a camera name must be a plain word, not {name!r}"
+                             + (" (it names a ToF stream)" if name in RESERVED_NAMES else ""))
+        kind = t.get("kind")
+        if kind not in CAMERA_KINDS:
+            raise InputError(f"{where}.kind' must be one of {', '.join(CAMERA_KINDS)}, got {kind!r}")
+        bad = [k for k in t if k not in CAMERA_KEYS[kind]]
+        if bad:
+            raise InputError(f"{where}.{bad[0]}': unknown key for a {kind} camera "
+                             f"(known: {', '.join(CAMERA_KEYS[kind])})")
+        lens = t.get("lens_model")
+        if lens is not None and lens not in LENS_MODELS:
+            raise InputError(f"{where}.lens_model': unknown lens model {lens!r}; known: {', '.join(LENS_MODELS)}")
+        if kind == "color":
+            streams = {"image": name}
+            folders = {name: t.get("images", name)}
+        else:
+            ir_key, d_key = ("ir", "depth") if n_tof == 1 else (f"{name}.ir", f"{name}.depth")
+            streams = {"ir": ir_key, "depth": d_key}
+            folders = {ir_key: t.get("ir", "ir" if n_tof == 1 else f"{name}_ir"),
+                       d_key: t.get("depth", "depth" if n_tof == 1 else f"{name}_depth")}
+        for key, folder in folders.items():
+            if not isinstance(folder, str) or not folder or Path(folder).is_absolute() or ".." in Path(folder).parts:
+                raise InputError(f"{where}': folder {folder!r} must be a folder name inside the capture set")
+            if folder in owner:
+                raise InputError(f"{where}': folder {folder}/ is already camera {owner[folder]!r}'s; "
+                                 f"two cameras cannot share a folder")
+            owner[folder] = name
+            folder_of[key] = folder
+        specs.append(CameraSpec(name, kind, streams, lens))
+    return tuple(specs), folder_of
 
 
 def load_capture_set(root: str | os.PathLike) -> CaptureSet:
@@ -126,19 +242,37 @@ def load_capture_set(root: str | os.PathLike) -> CaptureSet:
         raise InputError(f"{root}: no such capture-set folder")
     folders: dict[str, Path] = {}
     problems: list[str] = []
-    for cam, names in CAMERA_DIRS.items():
-        found = [root / n for n in names if (root / n).is_dir()]
-        if len(found) > 1:
-            problems.append(f"{root}: both {found[0].name}/ and {found[1].name}/ exist; using {found[0].name}/")
-        if found:
-            folders[cam] = found[0]
-    if not folders:
-        raise InputError(f"{root}: no rgb/, ir/ (or amplitude/) or depth/ folder: not a capture set "
-                         f"(see docs/capture-format.md)")
     config = read_rig_toml(root / "rig.toml") if (root / "rig.toml").is_file() else RigConfig()
+    if config.cameras:
+        for key, name in config.folder_of.items():
+            if not (root / name).is_dir():
+                cam = next(c for c in config.cameras if key in c.streams.values())
+                role = next(r for r, k in cam.streams.items() if k == key)
+                field_name = {"image": "images"}.get(role, role)
+                raise InputError(f"{root / 'rig.toml'}: field 'cameras.{cam.name}.{field_name}': folder "
+                                 f"{root / name} does not exist")
+            folders[key] = root / name
+        rig = list(config.cameras)
+        types = {c.streams[r]: ("rgb" if r == "image" else r) for c in rig for r in c.streams}
+    else:
+        for cam, names in CAMERA_DIRS.items():
+            found = [root / n for n in names if (root / n).is_dir()]
+            if len(found) > 1:
+                problems.append(f"{root}: both {found[0].name}/ and {found[1].name}/ exist; using {found[0].name}/")
+            if found:
+                folders[cam] = found[0]
+        if not folders:
+            raise InputError(f"{root}: no rgb/, ir/ (or amplitude/) or depth/ folder: not a capture set "
+                             f"(see docs/capture-format.md)")
+        rig = []
+        if "rgb" in folders:
+            rig.append(CameraSpec("rgb", "color", {"image": "rgb"}))
+        if "ir" in folders or "depth" in folders:
+            rig.append(CameraSpec("tof", "tof", {"ir": "ir", "depth": "depth"}))
+        types = {"rgb": "rgb", "ir": "ir", "depth": "depth"}
     for k in config.unknown:
         problems.append(f"{root / 'rig.toml'}: unknown key {k!r} ignored (known: board, depth.unit_mm, "
-                        f"depth.kind, priors, check)")
+                        f"depth.kind, priors, check, cameras)")
     by_cam: dict[str, dict[str, Path]] = {}
     for cam, folder in folders.items():
         files: dict[str, Path] = {}
@@ -156,16 +290,17 @@ def load_capture_set(root: str | os.PathLike) -> CaptureSet:
             problems.append(f"{folder}: empty folder")
         by_cam[cam] = files
     stems = sorted(set().union(*[set(f) for f in by_cam.values()]), key=_stem_key)
-    views = [View(s, *(by_cam.get(c, {}).get(s) for c in ("rgb", "ir", "depth"))) for s in stems]
-    image_cams = [c for c in ("rgb", "ir") if c in by_cam]
+    views = [View(s, {c: files[s] for c, files in by_cam.items() if s in files}) for s in stems]
     for v in views:
         have = [c for c in by_cam if v.path(c) is not None]
         missing = [c for c in by_cam if v.path(c) is None]
         if missing and have:
-            problems.append(f"{v.path(have[0])}: unpaired stem {v.stem!r} (no {', '.join(m + '/' for m in missing)} file)")
-    if "depth" in by_cam and not image_cams:
-        pass  # a depth-only folder is allowed (depth-only checks); callers decide
-    return CaptureSet(root=root, views=views, config=config, problems=problems, folders=folders)
+            problems.append(f"{v.path(have[0])}: unpaired stem {v.stem!r} (no "
+                            f"{', '.join(folders[m].name + '/' for m in missing)} file)")
+    # a depth-only folder is allowed (depth-only checks); callers decide
+    rig = [c for c in rig if any(k in folders for k in c.streams.values())]
+    return CaptureSet(root=root, views=views, config=config, problems=problems, folders=folders, rig=rig,
+                      stream_types={k: t for k, t in types.items() if k in folders})
 
 
 def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
@@ -275,6 +410,7 @@ def check_sizes(cs: CaptureSet) -> list[str]:
         common = Counter(sizes.values()).most_common(1)[0][0]
         for p, s in sizes.items():
             if s != common:
-                out.append(f"{p}: image size {s[0]}x{s[1]} differs from the {common[0]}x{common[1]} of the rest of {cam}/")
+                out.append(f"{p}: image size {s[0]}x{s[1]} differs from the {common[0]}x{common[1]} of the rest of "
+                           f"{cs.folders[cam].name}/")
     del cv2
     return out

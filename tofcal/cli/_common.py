@@ -62,23 +62,9 @@ def progress():
 
 def board_from_option(spec: str | None, capture_root: Path | None = None):
     """The board from --board, else from SET/rig.toml; InputError if neither gives one."""
-    from ..board import Board
-    from ..errors import InputError
+    from ..calibrate import board_for
 
-    if spec:
-        return Board.parse(spec)
-    from ..capture import read_rig_toml
-
-    where = (capture_root / "rig.toml") if capture_root is not None else Path("SET/rig.toml")
-    has = ""
-    if capture_root is not None and where.is_file():
-        cfg = read_rig_toml(where)
-        if cfg.board:
-            return Board.parse(cfg.board)
-        typos = ", ".join(repr(k) for k in cfg.unknown)
-        has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
-    raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
-                     f"{where}{has}")
+    return board_for(spec, capture_root)
 
 
 def check_detections_target(path: str | Path, option: str = "-o") -> None:
@@ -111,7 +97,7 @@ def check_not_inputs(targets, cs) -> None:
     folders (an image written there would be read as a view on the next run)."""
     from ..errors import InputError
 
-    inputs = {p.resolve() for v in cs.views for p in (v.rgb, v.ir, v.depth) if p is not None}
+    inputs = {p.resolve() for v in cs.views for p in v.files.values()}
     image_dirs = {Path(f).resolve(): Path(f).name for f in cs.folders.values()}
     for t in targets:
         r = Path(t).resolve()

@@ -1,4 +1,5 @@
-"""`tofcal calibrate single|stereo`: thin wrappers over tofcal.solve.single and tofcal.solve.stereo."""
+"""`tofcal calibrate single|stereo|rig`: thin wrappers over tofcal.solve.single,
+tofcal.solve.stereo and tofcal.calibrate.calibrate_rig (parse, call, print, write)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,146 @@ from ..errors import TofcalError
 
 
 def register(app: typer.Typer) -> None:
-    cal = typer.Typer(help="Calibrate one camera or the RGB-ToF pair.", no_args_is_help=True)
+    cal = typer.Typer(help="Calibrate one camera, the RGB-ToF pair, or a rig of named cameras.",
+                      no_args_is_help=True)
     app.add_typer(cal, name="calibrate")
 
     _single_cmd(cal)
     _stereo_cmd(cal)
+    _rig_cmd(cal)
+
+
+# --- tofcal calibrate rig ---------------------------------------------------------------------
+def _rig_cmd(cal: typer.Typer) -> None:
+    @cal.command("rig", help="Calibrate every camera of a rig jointly: all intrinsics, every camera's pose "
+                 "relative to the reference camera, one board pose per view and each ToF camera's depth "
+                 "correction in one LM solve (reprojection per camera, depth-to-board-plane per ToF camera; "
+                 "docs/rig.md). Cameras come from rig.toml [cameras.<name>] (or rgb/, ir/, depth/).")
+    def _cmd(
+        capture_set: Path = typer.Argument(..., help="Capture-set folder (camera folders, rig.toml)."),
+        board: Optional[str] = typer.Option(None, "--board", "-b", help="Board spec (default: rig.toml)."),
+        output: Path = typer.Option(..., "--output", "-o", help="calib.json to write (schema v2, kind rig)."),
+        reference: Optional[str] = typer.Option(None, "--reference", help="Reference camera (default: the first "
+                                                "colour camera)."),
+        no_depth: bool = typer.Option(False, "--no-depth", help="Joint solve without the depth residuals."),
+        prior: list[str] = typer.Option([], "--prior", metavar="[CAM=]FILE",
+                                        help="Calibration file with starting intrinsics (repeatable; CAM=FILE "
+                                             "picks that camera of the file)."),
+        fix_intrinsics: bool = typer.Option(False, "--fix-intrinsics",
+                                            help="Hold the intrinsics of every camera that has a prior."),
+        lens_model: list[str] = typer.Option([], "--lens-model", metavar="CAM=MODEL",
+                                             help="Lens model of a camera: opencv5, opencv8 or fisheye "
+                                                  "(repeatable; default rig.toml's, else opencv5)."),
+        weights: Optional[str] = typer.Option(None, "--weights",
+                                              help="Block weights = 1/sigma, e.g. left=30,tof=20,tof.depth=0.5 "
+                                                   "(1/px, 1/mm); missing blocks are estimated from the data."),
+        depth_kind: Optional[str] = typer.Option(None, "--depth-kind", help="z or radial (default: rig.toml)."),
+        depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
+        depth_model: str = typer.Option("scale_offset", "--depth-model",
+                                        help="scale_offset, offset or scale_offset_quadratic."),
+        fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
+        detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
+        exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
+        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    ) -> None:
+        calibrate_rig_cli(capture_set, board=board, output=output, reference=reference, no_depth=no_depth,
+                          prior=list(prior), fix_intrinsics=fix_intrinsics, lens_model=list(lens_model),
+                          weights=weights, depth_kind=depth_kind, depth_samples=depth_samples,
+                          depth_model=depth_model, fix_k3=fix_k3, detections=detections, exclude=list(exclude),
+                          force=force, json_out=json_out)
+
+
+def calibrate_rig_cli(capture_set, *, board, output, reference=None, no_depth=False, prior=(),
+                      fix_intrinsics=False, lens_model=(), weights=None, depth_kind=None, depth_samples=500,
+                      depth_model="scale_offset", fix_k3=False, detections=None, exclude=(), force=False,
+                      json_out=False) -> dict:
+    """Parse, call tofcal.calibrate.calibrate_rig, write calib.json, print the summary."""
+    from ..calibrate import RigJobOptions, calibrate_rig, parse_camera_values, parse_weights
+    from ..capture import load_capture_set
+    from ..formats.results import check_output_file, write_results
+    from ._common import board_from_option, check_not_inputs, info, show_progress, warn, wrote
+
+    capture_set, output = Path(capture_set), Path(output)
+    check_output_file(output, force=force)
+    cs = load_capture_set(capture_set)
+    brd = board_from_option(board, capture_set)
+    check_not_inputs([output], cs)
+    for p in cs.problems:
+        warn(p)
+    names = [c.name for c in cs.rig]
+    keys = names + [f"{c.name}.depth" for c in cs.rig if c.kind == "tof"]
+    opts = RigJobOptions(reference=reference, use_depth=not no_depth, priors=tuple(prior),
+                         fix_intrinsics=fix_intrinsics, lens_models=parse_camera_values(lens_model, "--lens-model", names),
+                         depth_kind=depth_kind, depth_model=depth_model, depth_samples=depth_samples, fix_k3=fix_k3,
+                         weights=parse_weights(weights, keys), exclude=tuple(exclude),
+                         detections=str(detections) if detections else None)
+
+    def note(msg: str) -> None:
+        if msg.startswith("warning: "):
+            warn(msg[len("warning: "):])
+        else:
+            info(msg)
+
+    job = calibrate_rig(cs, brd, opts, progress=show_progress(), on_note=note)
+    for m in job.warnings:
+        warn(m)
+    write_results(output, job.results, force=True)
+    _print_rig_summary(job.results, json_out=json_out)
+    wrote(output)
+    return job.results
+
+
+def _print_rig_summary(d: dict, *, json_out: bool) -> None:
+    import json
+
+    import numpy as np
+
+    from rich.table import Table
+
+    from ._common import out
+
+    ref = d["rig"]["reference"]
+    summary = {"reference": ref, "cameras": {}, "rig_stats": d["rig_stats"], "sigmas": d["solve"]["sigmas"]}
+    for name, c in d["cameras"].items():
+        e = c["extrinsics"]
+        summary["cameras"][name] = {"kind": c["kind"], "lens_model": c["lens_model"], "K": c["K"], "dist": c["dist"],
+                                    "std": c["std"], "rms_px": c["rms_px"], "n_views": c["n_views"],
+                                    "t_mm": e["t_mm"], "std_t_mm": e.get("std_t_mm"),
+                                    "rotation_deg": float(np.degrees(np.linalg.norm(e["rvec"]))),
+                                    "std_rotation_deg": e.get("std_rotation_deg")}
+        if "depth_model" in c:
+            summary["cameras"][name]["depth_model"] = c["depth_model"]
+    if json_out:
+        out.print(json.dumps(summary, indent=2), markup=False)
+        return
+    t = Table(title=f"tofcal calibrate rig (reference {ref})")
+    for col, j in (("camera", "left"), ("model", "left"), ("fx, fy (px)", "right"), ("cx, cy (px)", "right"),
+                   ("rms px", "right"), ("views", "right"), (f"t to {ref} (mm)", "right"), ("rot (deg)", "right")):
+        t.add_column(col, justify=j)
+    for name, c in d["cameras"].items():
+        K, s, e = c["K"], c["std"], c["extrinsics"]
+        rot = float(np.degrees(np.linalg.norm(e["rvec"])))
+        ext = ("reference", "") if name == ref else (
+            ", ".join(f"{x:.2f}" for x in e["t_mm"]) + f" +- {max(e['std_t_mm']):.2f}",
+            f"{rot:.3f} +- {e['std_rotation_deg']:.3f}")
+        t.add_row(name, f"{c['kind']} {c['lens_model']}", f"{K[0][0]:.2f}, {K[1][1]:.2f} +- {max(s['fx'], s['fy']):.2f}",
+                  f"{K[0][2]:.2f}, {K[1][2]:.2f} +- {max(s['cx'], s['cy']):.2f}",
+                  "" if c["rms_px"] != c["rms_px"] else f"{c['rms_px']:.4f}", str(c["n_views"]), *ext)
+    out.print(t)
+    for name, c in d["cameras"].items():
+        dm = c.get("depth_model")
+        if not dm:
+            continue
+        if not dm.get("estimated", True):
+            out.print(f"{name} depth model: not estimated (no depth residuals): identity")
+            continue
+        pn = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
+        rng = dm.get("valid_range_mm")
+        out.print(f"{name} depth model {dm['kind']}: " + ", ".join(f"{k} {dm[k]:.6g} +- {dm['std'][k]:.2g}" for k in pn)
+                  + (f"; valid {rng[0]:.0f}-{rng[1]:.0f} mm" if rng else "")
+                  + (f"; residual rms {d['rig_stats']['depth_residual_mm'][name]:.3f} mm"
+                     if name in d["rig_stats"]["depth_residual_mm"] else ""))
 
 
 # --- tofcal calibrate stereo (the stereo helper's part of this file) -------------------------

@@ -67,7 +67,9 @@ class DetectionSet:
 
     @property
     def cameras(self) -> list[str]:
-        return [c for c in CAMERAS if any(d.camera == c for d in self.detections)]
+        """Stream keys with detections (``rgb``, ``ir``, ``depth`` first, then named ones)."""
+        seen = dict.fromkeys(d.camera for d in self.detections)
+        return [c for c in CAMERAS if c in seen] + [c for c in seen if c not in CAMERAS]
 
     def to_dict(self, *, provenance: dict[str, Any] | None = None) -> dict[str, Any]:
         d = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "board": self.board.to_dict(),
@@ -147,13 +149,17 @@ def detect_array(data: np.ndarray, camera: str, board: Board, *, view: str = "",
 
 
 def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict[str, Any],
-               amplitude_path: str | None = None) -> dict[str, Any]:
+               amplitude_path: str | None = None, kind: str | None = None) -> dict[str, Any]:
     """Detect the board in one file; returns Detection.to_dict(). Never raises: any failure
     becomes an undetected Detection whose error names the file (a process-pool task).
 
+    camera : the stream key the detection is filed under; kind : what the file holds,
+        ``rgb``, ``ir`` or ``depth`` (default: ``camera``; a named colour camera's stream
+        is kind ``rgb``).
     amplitude_path : for depth holes, the IR amplitude of the same view; with it mixed
         pixels at hole edges are weighted linearly (docs/holeboard.md).
     """
+    stream, camera = camera, kind or camera
     from ..capture import read_depth, read_image, image_size_of
     from ..formats.results import sha256_file
 
@@ -183,7 +189,7 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
             det = detect_array(img, camera, board, view=view, options=options, image_path=path)
             if det.image_size == (0, 0):
                 det.image_size = image_size_of(img)
-        det.image_path, det.view, det.camera = path, view, camera
+        det.image_path, det.view = path, view
         det.image_sha256 = sha256_file(path)
     except InputError as e:
         det.found, det.error = False, _name_file(str(e), path)
@@ -193,6 +199,7 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
         det.found, det.error = False, f"{path}: detector failed ({type(e).__name__}: {e})"
     if not det.found and det.error and path not in det.error:
         det.error = _name_file(det.error, path)
+    det.camera = stream
     return det.to_dict()
 
 
@@ -203,12 +210,18 @@ def _name_file(msg: str, path: str) -> str:
 
 # --- the stage ------------------------------------------------------------------------------
 
+def _stream_types(capture_set) -> dict[str, str]:
+    return getattr(capture_set, "stream_types", None) or {c: c for c in CAMERAS}
+
+
 def _tasks(capture_set, board: Board, cameras: Iterable[str] | None) -> list[tuple[str, str, str]]:
-    allowed = ("rgb", "ir") if board.kind == "checkerboard" else CAMERAS
-    cams = [c for c in (cameras or allowed) if c in allowed]
+    types = _stream_types(capture_set)
+    allowed_kinds = ("rgb", "ir") if board.kind == "checkerboard" else CAMERAS
+    streams = list(types) if cameras is None else list(cameras)
     for c in cameras or ():
-        if c not in CAMERAS:
-            raise InputError(f"unknown camera {c!r}; expected some of {', '.join(CAMERAS)}")
+        if c not in types:
+            raise InputError(f"unknown camera {c!r}; expected some of {', '.join(types)}")
+    cams = [c for c in streams if types[c] in allowed_kinds]
     out = []
     for v in capture_set.views:
         for c in cams:
@@ -236,7 +249,8 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
                refine: str = "saddle") -> DetectionSet:
     """Detect the board in every view of ``capture_set`` (a tofcal.capture.CaptureSet).
 
-    cameras : subset of ``("rgb", "ir", "depth")`` (default: all the board kind allows).
+    cameras : stream keys to detect in (``rgb``, ``ir``, ``depth`` or a named camera's;
+        default: every stream the board kind can be seen in).
     cache : path of a previous detections.json to reuse (unchanged images are not
         detected again); the caller saves the result (DetectionSet.save).
     jobs : processes detecting at once (default os.cpu_count()): this one and jobs - 1
@@ -250,6 +264,7 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
     options: dict[str, Any] = {"upsample": upsample, "fast_large": fast_large, "refine": refine,
                                "depth_unit_mm": float(capture_set.config.depth_unit_mm)}
     tasks = _tasks(capture_set, board, cameras)
+    kinds = _stream_types(capture_set)
     cached = _load_cache(cache, board, options)
     results: dict[tuple[str, str], Detection] = {}
     todo = []
@@ -286,7 +301,8 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
         def run_here(task: tuple[str, str, str]) -> None:
             path, cam, view = task
             results[(view, cam)] = Detection.from_dict(
-                detect_one(path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None))
+                detect_one(path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None,
+                           kinds.get(cam)))
             bar.advance(tid)
 
         if n_jobs == 1 or len(todo) <= 1:
@@ -294,7 +310,7 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
                 run_here(task)
         else:
             _detect_parallel(todo, n_jobs, board, options, amp_for, results, run_here,
-                             lambda: bar.advance(tid))
+                             lambda: bar.advance(tid), kinds)
     dets = [results[(view, cam)] for path, cam, view in tasks]
     if board.kind == "holes":
         from .holes import cross_check
@@ -311,7 +327,8 @@ def detect_set(capture_set, board: Board, *, cameras: Iterable[str] | None = Non
 
 def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board,
                      options: dict[str, Any], amp_for: dict[str, str | None],
-                     results: dict[tuple[str, str], Detection], run_here, advance) -> None:
+                     results: dict[tuple[str, str], Detection], run_here, advance,
+                     kinds: dict[str, str]) -> None:
     """Detect ``todo`` with ``n_jobs - 1`` spawned workers and this process.
 
     The workers take tasks from the front of the list, this process from the back, so it
@@ -352,7 +369,7 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
                     path, cam, view = task = queue.popleft()
                     try:
                         fut = ex.submit(detect_one, path, cam, view, board.spec, options,
-                                        amp_for.get(view) if cam == "depth" else None)
+                                        amp_for.get(view) if cam == "depth" else None, kinds.get(cam))
                     except BrokenProcessPool:
                         queue.appendleft(task)
                         raise

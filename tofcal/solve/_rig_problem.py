@@ -1,30 +1,32 @@
-"""The joint RGB-ToF least-squares problem: state, residual blocks, analytic Jacobian, LM.
+"""The joint N-camera least-squares problem: state, residual blocks, analytic Jacobian, LM.
 
-Private to tofcal.solve.stereo. Parameters (docs/conventions.md for the frames):
+Private to tofcal.solve.rig. Parameters (docs/conventions.md for the frames):
 
-- RGB and ToF intrinsics ``[fx, fy, cx, cy, dist...]`` (each entry free or fixed);
-- the extrinsics ``R_rgb_tof, t_rgb_tof_mm``;
-- the depth correction parameters (tofcal.solve.depth_model);
-- one board pose per view in the RGB frame, ``R_rgb_board, t_rgb_board_mm``.
+- every camera's intrinsics ``[fx, fy, cx, cy, dist...]`` (each entry free or fixed), its
+  lens model from tofcal.solve._kernels;
+- every camera's pose in the reference camera frame, ``R_ref_cam, t_ref_cam_mm``
+  (``X_ref = R_ref_cam @ X_cam + t_ref_cam``; the reference camera's is the identity, held);
+- each ToF camera's depth correction parameters (tofcal.solve.depth_model);
+- one board pose per view in the reference frame, ``R_ref_board, t_ref_board_mm``.
 
 Rotations are updated on the manifold, ``R <- exp([w]x) R``, so the Jacobian columns of a
 rotation are the left-perturbation tangent ``w`` (radians). Residuals are *predicted minus
-observed*, each block multiplied by its weight (1 / noise sigma):
+observed*, each block multiplied by its weight (1 / noise sigma). The blocks, in row order:
+one reprojection block per camera (key: the camera name; px), then one depth block per
+ToF camera with depth samples (key ``<name>.depth``): the depth the sensor should report
+for the board plane along the pixel's ray minus the measured depth (mm).
 
-1. RGB reprojection (px), 2. ToF IR reprojection (px), 3. depth: the depth the sensor
-should report for the board plane along the pixel's ray minus the measured depth (mm).
-
-Every residual depends on the *shared* parameters (intrinsics, extrinsics, depth model:
+Every residual depends on the *shared* parameters (intrinsics, extrinsics, depth models:
 the first ``Layout.n_shared`` columns) and on its own view's pose only, so ``J^T J`` is a
-block arrow: shared x shared (dense, a few dozen square), one 6 x 6 block per view and the
-shared x pose couplings. :func:`normal_equations` accumulates these blocks from the
-Jacobian of a few views at a time (:func:`pieces`, at most ~``CHUNK_ROWS`` rows), so the
-full Jacobian is never held and the memory does not grow with the number of views beyond
-the observations themselves. The LM step is solved exactly with a Schur complement over
-the poses (as tofcal.solve.lm does for one camera), with Marquardt damping on the
-column-normalized system: no iterative inner solver (CALIBRATION-NOTES: lsmr stalls).
-The covariance (:func:`covariance`) and the leverages (:func:`leverages`) come from the
-same blocks. :func:`evaluate` still builds the whole sparse Jacobian, for tests.
+block arrow: shared x shared (dense), one 6 x 6 block per view and the shared x pose
+couplings. :func:`normal_equations` accumulates these blocks from the Jacobian of a few
+views at a time (:func:`pieces`, at most ~``CHUNK_ROWS`` rows), so the full Jacobian is
+never held. The LM step is solved exactly with a Schur complement over the poses, with
+Marquardt damping on the column-normalized system: no iterative inner solver
+(CALIBRATION-NOTES: lsmr stalls). The covariance (:func:`covariance`) and the leverages
+(:func:`leverages`) come from the same blocks. :func:`evaluate` builds the whole sparse
+Jacobian, for tests. With two cameras (colour reference + ToF) this is exactly the joint
+RGB-ToF problem of ``tofcal calibrate stereo``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from . import _kernels as K
+from .depth_model import DepthCorrection
 
 _BLAS: list | None = None
 
@@ -86,32 +89,39 @@ class single_thread_blas:
         for put, n in self._saved:
             put(n)
         return False
-from .depth_model import DepthCorrection
-
 
 @dataclass
 class State:
-    rgb: np.ndarray
-    tof: np.ndarray
-    R_e: np.ndarray  # R_rgb_tof
-    t_e: np.ndarray  # t_rgb_tof_mm
-    dm: np.ndarray
-    R_v: np.ndarray  # (V, 3, 3) R_rgb_board
-    t_v: np.ndarray  # (V, 3)
+    """The parameters. C cameras, V views.
+
+    intr : per camera (4 + n_c,) intrinsics; R_ref_cam (C, 3, 3), t_ref_cam_mm (C, 3);
+    dm : per camera (P_c,) depth-correction parameters (empty for colour cameras);
+    R_ref_board (V, 3, 3), t_ref_board_mm (V, 3).
+    """
+
+    intr: list[np.ndarray]
+    R_ref_cam: np.ndarray
+    t_ref_cam_mm: np.ndarray
+    dm: list[np.ndarray]
+    R_ref_board: np.ndarray
+    t_ref_board_mm: np.ndarray
 
     def copy(self) -> "State":
-        return State(self.rgb.copy(), self.tof.copy(), self.R_e.copy(), self.t_e.copy(),
-                     self.dm.copy(), self.R_v.copy(), self.t_v.copy())
+        return State([a.copy() for a in self.intr], self.R_ref_cam.copy(), self.t_ref_cam_mm.copy(),
+                     [a.copy() for a in self.dm], self.R_ref_board.copy(), self.t_ref_board_mm.copy())
 
 
 @dataclass
 class Layout:
-    """Column index of every state entry in the parameter vector (-1: held fixed)."""
+    """Column index of every state entry in the parameter vector (-1: held fixed).
 
-    rgb_cols: np.ndarray
-    tof_cols: np.ndarray
-    ext_cols: np.ndarray  # (6,) w then t
-    dm_cols: np.ndarray
+    Column order: every camera's intrinsics (camera order), every camera's extrinsics
+    (w then t), every camera's depth parameters, then the board poses (6 per view).
+    """
+
+    intr_cols: list[np.ndarray]
+    ext_cols: np.ndarray  # (C, 6)
+    dm_cols: list[np.ndarray]
     pose_cols: np.ndarray  # (V, 6)
     n: int
     names: list[str] = field(default_factory=list)
@@ -123,9 +133,9 @@ class Layout:
         return self.n - int(self.pose_cols.size)
 
     @classmethod
-    def build(cls, *, rgb_free: np.ndarray, tof_free: np.ndarray, ext_free: bool,
-              dm_free: np.ndarray, n_views: int, rgb_names: list[str], tof_names: list[str],
-              dm_names: list[str]) -> "Layout":
+    def build(cls, *, cameras: list[str], intr_free: list[np.ndarray], intr_names: list[list[str]],
+              ext_free: list[bool], dm_free: list[np.ndarray], dm_names: list[list[str]],
+              n_views: int) -> "Layout":
         names: list[str] = []
         k = 0
 
@@ -139,13 +149,15 @@ class Layout:
                     k += 1
             return cols
 
-        rgb = take(np.asarray(rgb_free, bool), [f"rgb.{n}" for n in rgb_names])
-        tof = take(np.asarray(tof_free, bool), [f"tof.{n}" for n in tof_names])
-        ext = take(np.full(6, bool(ext_free)), ["ext.wx", "ext.wy", "ext.wz", "ext.tx", "ext.ty", "ext.tz"])
-        dm = take(np.asarray(dm_free, bool), [f"depth.{n}" for n in dm_names])
+        intr = [take(np.asarray(m, bool), [f"{c}.{n}" for n in nm])
+                for c, m, nm in zip(cameras, intr_free, intr_names)]
+        ext = np.stack([take(np.full(6, bool(f)), [f"{c}.ext.{a}" for a in ("wx", "wy", "wz", "tx", "ty", "tz")])
+                        for c, f in zip(cameras, ext_free)]) if cameras else np.zeros((0, 6), int)
+        dm = [take(np.asarray(m, bool), [f"{c}.depth.{n}" for n in nm])
+              for c, m, nm in zip(cameras, dm_free, dm_names)]
         poses = np.stack([take(np.ones(6, bool), [f"pose{v}.{c}" for c in ("wx", "wy", "wz", "tx", "ty", "tz")])
                           for v in range(n_views)]) if n_views else np.zeros((0, 6), int)
-        return cls(rgb, tof, ext, dm, poses, k, names)
+        return cls(intr, ext, dm, poses, k, names)
 
     def apply(self, st: State, delta: np.ndarray) -> State:
         """The state moved by the parameter step ``delta`` (rotations on the manifold)."""
@@ -154,66 +166,113 @@ class Layout:
         def pick(cols: np.ndarray) -> np.ndarray:
             return np.where(cols >= 0, delta[np.maximum(cols, 0)], 0.0)
 
-        out.rgb = st.rgb + pick(self.rgb_cols)
-        out.tof = st.tof + pick(self.tof_cols)
-        e = pick(self.ext_cols)
-        out.R_e = Rotation.from_rotvec(e[:3]).as_matrix() @ st.R_e
-        out.t_e = st.t_e + e[3:]
-        out.dm = st.dm + pick(self.dm_cols)
-        if len(st.R_v):
+        out.intr = [a + pick(c) for a, c in zip(st.intr, self.intr_cols)]
+        if len(st.R_ref_cam):
+            e = pick(self.ext_cols.reshape(-1)).reshape(-1, 6)
+            moved = np.any(e != 0, axis=1)
+            if moved.any():  # a held camera (the reference) keeps its matrix bit for bit
+                out.R_ref_cam[moved] = Rotation.from_rotvec(e[moved, :3]).as_matrix() @ st.R_ref_cam[moved]
+            out.t_ref_cam_mm = st.t_ref_cam_mm + e[:, 3:]
+        out.dm = [a + pick(c) for a, c in zip(st.dm, self.dm_cols)]
+        if len(st.R_ref_board):
             p = pick(self.pose_cols.reshape(-1)).reshape(-1, 6)
-            out.R_v = Rotation.from_rotvec(p[:, :3]).as_matrix() @ st.R_v
-            out.t_v = st.t_v + p[:, 3:]
+            out.R_ref_board = Rotation.from_rotvec(p[:, :3]).as_matrix() @ st.R_ref_board
+            out.t_ref_board_mm = st.t_ref_board_mm + p[:, 3:]
         return out
 
 
 @dataclass
-class Data:
-    """Observations. Reprojection blocks: board points (M, 3) mm, observed px (M, 2), view
-    index (M,). Depth block: ToF pixels (M, 2), measured depth (M,) mm, view index (M,)."""
+class Reproj:
+    """Board-point observations of one camera: board points X (M, 3) mm, observed px
+    uv (M, 2), view index vi (M,)."""
 
-    rgb_X: np.ndarray
-    rgb_uv: np.ndarray
-    rgb_vi: np.ndarray
-    tof_X: np.ndarray
-    tof_uv: np.ndarray
-    tof_vi: np.ndarray
-    d_pix: np.ndarray
-    d_meas: np.ndarray
-    d_vi: np.ndarray
+    X: np.ndarray
+    uv: np.ndarray
+    vi: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Reproj":
+        return cls(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, int))
+
+    def keep(self, mask: np.ndarray) -> "Reproj":
+        return Reproj(self.X[mask], self.uv[mask], self.vi[mask])
+
+
+@dataclass
+class DepthObs:
+    """Depth samples of one ToF camera: pixels pix (M, 2), measured depth meas (M,) mm of
+    the kind ``depth_kind`` ("z" | "radial"), view index vi (M,), the correction model."""
+
+    pix: np.ndarray
+    meas: np.ndarray
+    vi: np.ndarray
     depth_kind: str
     model: DepthCorrection
-    use_depth: bool = True
     _rays: dict = field(default_factory=dict, repr=False, compare=False)
 
-    @property
-    def n_rows(self) -> tuple[int, int, int]:
-        return 2 * len(self.rgb_vi), 2 * len(self.tof_vi), len(self.d_vi) if self.use_depth else 0
+    def keep(self, mask: np.ndarray) -> "DepthObs":
+        return DepthObs(self.pix[mask], self.meas[mask], self.vi[mask], self.depth_kind, self.model)
 
-    def undistorted(self, tof: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Undistorted normalized coordinates (len(idx), 2) of the depth pixels ``idx`` with
-        the ToF intrinsics ``tof``, remembered for the last intrinsics seen (the solve
-        evaluates each accepted state twice: its cost, then its Jacobian). (M, 2) floats:
-        O(the depth samples), not of the Jacobian."""
+    def undistorted(self, intr: np.ndarray, idx: np.ndarray, lens_model: str) -> np.ndarray:
+        """Undistorted normalized coordinates (len(idx), 2) of the samples ``idx`` with the
+        intrinsics ``intr``, remembered for the last intrinsics seen (the solve evaluates
+        each accepted state twice: its cost, then its Jacobian)."""
         c = self._rays
-        key = np.asarray(tof, float).tobytes()
-        if c.get("pix") is not self.d_pix or c.get("key") != key:
+        key = np.asarray(intr, float).tobytes()
+        if c.get("pix") is not self.pix or c.get("key") != key:
             c.clear()
-            c.update(pix=self.d_pix, key=key, xy=np.empty((len(self.d_pix), 2)),
-                     done=np.zeros(len(self.d_pix), bool))
+            c.update(pix=self.pix, key=key, xy=np.empty((len(self.pix), 2)), done=np.zeros(len(self.pix), bool))
         todo = idx[~c["done"][idx]]
         if len(todo):
-            c["xy"][todo] = K.undistort(self.d_pix[todo], tof)
+            c["xy"][todo] = K.undistort(self.pix[todo], intr, **_lens_kw(lens_model))
             c["done"][todo] = True
         return c["xy"][idx]
 
 
+@dataclass
+class Data:
+    """All observations: per camera (camera order) its reprojection observations and, for a
+    ToF camera with depth residuals, its depth samples (None otherwise)."""
+
+    cameras: list[str]
+    lens_models: list[str]
+    reproj: list[Reproj]
+    depth: list[DepthObs | None]
+
+    def blocks(self) -> list[tuple[str, str, int]]:
+        """(block key, "reproj" | "depth", camera index) in row order."""
+        out = [(c, "reproj", i) for i, c in enumerate(self.cameras)]
+        out += [(f"{c}.depth", "depth", i) for i, c in enumerate(self.cameras) if self.depth[i] is not None]
+        return out
+
+    def block_obs(self, kind: str, ci: int):
+        return self.reproj[ci] if kind == "reproj" else self.depth[ci]
+
+    @property
+    def n_rows(self) -> list[int]:
+        """Residual rows of each block of :meth:`blocks`."""
+        return [2 * len(self.reproj[ci].vi) if kind == "reproj" else len(self.depth[ci].vi)
+                for _, kind, ci in self.blocks()]
+
+    def offsets(self) -> dict[str, int]:
+        """First row of each block in the residual vector."""
+        out, a = {}, 0
+        for (key, _, _), n in zip(self.blocks(), self.n_rows):
+            out[key] = a
+            a += n
+        return out
+
+
 #: Rows of Jacobian computed at once: whole views are grouped up to about this many rows
-#: (one view's rows are never split), so a piece holds ~CHUNK_ROWS x (n_shared + 6) floats
-#: (~1 MiB; ~3.5 MiB peak with the temporaries). Residuals alone (no Jacobian) are
-#: computed RESIDUAL_CHUNK_ROWS at a time.
+#: (one view's rows are never split), so a piece holds ~CHUNK_ROWS x (n_shared + 6) floats.
+#: Residuals alone (no Jacobian) are computed RESIDUAL_CHUNK_ROWS at a time.
 CHUNK_ROWS = 4096
 RESIDUAL_CHUNK_ROWS = 4 * CHUNK_ROWS
+
+
+def _lens_kw(lens_model: str) -> dict:
+    """The kernels' lens-model keyword (the OpenCV models are the kernels' default)."""
+    return {} if lens_model.startswith("opencv") else {"lens_model": lens_model}
 
 
 def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -221,9 +280,10 @@ def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
 
 
 def point_weights(w: dict[str, Any], data: Data, n_views: int) -> dict[str, np.ndarray]:
-    """Per-observation weights from per-block weights: a scalar or a (V,) array per view."""
+    """Per-observation weights {block key: (M,)} from per-block weights (a scalar or (V,))."""
     out = {}
-    for key, vi in (("rgb", data.rgb_vi), ("tof", data.tof_vi), ("depth", data.d_vi)):
+    for key, kind, ci in data.blocks():
+        vi = data.block_obs(kind, ci).vi
         wv = np.broadcast_to(np.asarray(w[key], float), (max(n_views, 1),))
         out[key] = wv[vi] if len(vi) else np.zeros(0)
     return out
@@ -234,11 +294,11 @@ def point_weights(w: dict[str, Any], data: Data, n_views: int) -> dict[str, np.n
 class Piece:
     """Weighted residual rows of a group of consecutive views, sorted by view.
 
-    rows : (m,) int, positions of these rows in the full residual vector (the order of
-    :func:`evaluate`: RGB x/y per point, then ToF x/y per point, then depth samples);
-    r : (m,) weighted residuals (px / sigma or mm / sigma); vi : (m,) view index,
-    non-decreasing; J : (m, n_shared + 6) weighted Jacobian, the shared columns in Layout
-    order and then the 6 pose columns (w rad, t mm) of the row's own view (None without jac).
+    rows : (m,) int, positions of these rows in the full residual vector (block order of
+    :meth:`Data.blocks`: x/y per point for reprojection, one row per depth sample);
+    r : (m,) weighted residuals; vi : (m,) view index, non-decreasing; J : (m, n_shared + 6)
+    weighted Jacobian, the shared columns in Layout order and then the 6 pose columns
+    (w rad, t mm) of the row's own view (None without jac).
     """
 
     rows: np.ndarray
@@ -271,9 +331,10 @@ def _by_view(vi: np.ndarray, n_views: int) -> tuple[np.ndarray | None, np.ndarra
 
 def view_groups(data: Data, n_views: int, chunk_rows: int) -> list[tuple[int, int]]:
     """Consecutive view ranges [a, b) holding about ``chunk_rows`` residual rows each."""
-    per = 2 * np.bincount(data.rgb_vi, minlength=n_views) + 2 * np.bincount(data.tof_vi, minlength=n_views)
-    if data.use_depth:
-        per = per + np.bincount(data.d_vi, minlength=n_views)
+    per = np.zeros(n_views, int)
+    for _, kind, ci in data.blocks():
+        o = data.block_obs(kind, ci)
+        per = per + (2 if kind == "reproj" else 1) * np.bincount(o.vi, minlength=n_views)[:n_views]
     groups, a, acc = [], 0, 0
     for v, k in enumerate(per.tolist()):
         acc += k
@@ -292,64 +353,54 @@ def _put(X: np.ndarray, D: np.ndarray, cols: np.ndarray) -> None:
         X[:, cols[free]] = D[:, :, free].reshape(len(X), -1)
 
 
-def _rgb_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
-    """Block 1 (RGB reprojection) for the points ``idx``: (rows, r, vi, J) as in Piece."""
-    vi = data.rgb_vi[idx]
-    RXb = _rot_apply(st.R_v[vi], data.rgb_X[idx])
-    uv, dP, dI = K.project(RXb + st.t_v[vi], st.rgb, jac=jac)
-    wr = wv[vi][:, None]
-    r = (wr * (uv - data.rgb_uv[idx])).ravel()
-    rows = (2 * idx[:, None] + np.arange(2)).ravel()
-    if not jac:
-        return rows, r, np.repeat(vi, 2), None
-    ng = lay.n_shared
-    X = np.zeros((len(r), ng + 6))
-    wr = wr[:, :, None]
-    _put(X, wr * dI, lay.rgb_cols)
-    dpose = np.concatenate([-np.einsum("mij,mjk->mik", dP, K.skew(RXb)), dP], axis=2)
-    X[:, ng:] = (wr * dpose).reshape(-1, 6)
-    return rows, r, np.repeat(vi, 2), X
-
-
-def _tof_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
-    """Block 2 (ToF IR reprojection) for the points ``idx``: (rows, r, vi, J) as in Piece."""
-    vi = data.tof_vi[idx]
-    RXb = _rot_apply(st.R_v[vi], data.tof_X[idx])
-    a = RXb + st.t_v[vi] - st.t_e
-    uv, dP, dI = K.project(a @ st.R_e, st.tof, jac=jac)  # a @ R_e = R_e^T a
+def _reproj_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, wv: np.ndarray,
+                 row0: int, jac: bool):
+    """Reprojection rows of camera ``ci`` for its points ``idx``: (rows, r, vi, J) as in Piece."""
+    o = data.reproj[ci]
+    vi = o.vi[idx]
+    R_c, t_c = st.R_ref_cam[ci], st.t_ref_cam_mm[ci]
+    RXb = _rot_apply(st.R_ref_board[vi], o.X[idx])
+    a = RXb + st.t_ref_board_mm[vi] - t_c
+    uv, dP, dI = K.project(a @ R_c, st.intr[ci], jac=jac, **_lens_kw(data.lens_models[ci]))  # a @ R = R^T a
     wt = wv[vi][:, None]
-    r = (wt * (uv - data.tof_uv[idx])).ravel()
-    rows = 2 * len(data.rgb_vi) + (2 * idx[:, None] + np.arange(2)).ravel()
+    r = (wt * (uv - o.uv[idx])).ravel()
+    rows = row0 + (2 * idx[:, None] + np.arange(2)).ravel()
     if not jac:
         return rows, r, np.repeat(vi, 2), None
     ng = lay.n_shared
     X = np.zeros((len(r), ng + 6))
     wt = wt[:, :, None]
-    _put(X, wt * dI, lay.tof_cols)
-    dPr = dP @ st.R_e.T  # d uv / d X_rgb
+    _put(X, wt * dI, lay.intr_cols[ci])
+    dPr = dP @ R_c.T  # d uv / d X_ref
     dpose = np.concatenate([-np.einsum("mij,mjk->mik", dPr, K.skew(RXb)), dPr], axis=2)
     X[:, ng:] = (wt * dpose).reshape(-1, 6)
-    dext = np.concatenate([np.einsum("mij,mjk->mik", dPr, K.skew(a)), -dPr], axis=2)
-    _put(X, wt * dext, lay.ext_cols)
+    if np.any(lay.ext_cols[ci] >= 0):
+        dext = np.concatenate([np.einsum("mij,mjk->mik", dPr, K.skew(a)), -dPr], axis=2)
+        _put(X, wt * dext, lay.ext_cols[ci])
     return rows, r, np.repeat(vi, 2), X
 
 
-def _depth_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndarray, jac: bool):
-    """Block 3 (depth to the board plane) for the samples ``idx``: (rows, r, vi, J)."""
-    vi = data.d_vi[idx]
-    xy, dxy = K.unproject(data.d_pix[idx], st.tof, jac=jac, xy=data.undistorted(st.tof, idx))
+def _depth_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, wv: np.ndarray,
+                row0: int, jac: bool):
+    """Depth-to-board-plane rows of ToF camera ``ci`` for its samples ``idx``: (rows, r, vi, J)."""
+    o = data.depth[ci]
+    lens = data.lens_models[ci]
+    intr = st.intr[ci]
+    R_c, t_c = st.R_ref_cam[ci], st.t_ref_cam_mm[ci]
+    vi = o.vi[idx]
+    xy, dxy = K.unproject(o.pix[idx], intr, jac=jac, xy=o.undistorted(intr, idx, lens), **_lens_kw(lens))
     ray = np.column_stack([xy, np.ones(len(xy))])
-    n = st.R_v[vi][:, :, 2]
-    a = st.t_v[vi] - st.t_e
-    b = ray @ st.R_e.T
+    n = st.R_ref_board[vi][:, :, 2]
+    a = st.t_ref_board_mm[vi] - t_c
+    b = ray @ R_c.T
     s = np.einsum("mi,mi->m", n, a)
     q = np.einsum("mi,mi->m", n, b)
     z = s / q
-    L = np.linalg.norm(ray, axis=1) if data.depth_kind == "radial" else np.ones(len(z))
-    pred, dm_dp, dm_dt = data.model.jacobian_measured_from_true(st.dm, z * L)
+    L = np.linalg.norm(ray, axis=1) if o.depth_kind == "radial" else np.ones(len(z))
+    pred, dm_dp, dm_dt = o.model.jacobian_measured_from_true(st.dm[ci], z * L)
     wd = wv[vi]
-    r = wd * (pred - data.d_meas[idx])
-    rows = 2 * len(data.rgb_vi) + 2 * len(data.tof_vi) + idx
+    r = wd * (pred - o.meas[idx])
+    rows = row0 + idx
     if not jac:
         return rows, r, vi, None
     ng = lay.n_shared
@@ -358,14 +409,14 @@ def _depth_rows(st: State, data: Data, lay: Layout, idx: np.ndarray, wv: np.ndar
     dz_wv = np.cross(n, a) / q[:, None] - (z / q)[:, None] * np.cross(n, b)
     X[:, ng:] = g * np.concatenate([dz_wv, n / q[:, None]], axis=1)
     dz_we = -(z / q)[:, None] * np.cross(b, n)
-    _put(X, (g * np.concatenate([dz_we, -n / q[:, None]], axis=1))[:, None, :], lay.ext_cols)
-    n_tof_frame = n @ st.R_e  # R_e^T n
-    dtrue_dxy = (-(z / q) * L)[:, None] * n_tof_frame[:, :2]
-    if data.depth_kind == "radial":
+    _put(X, (g * np.concatenate([dz_we, -n / q[:, None]], axis=1))[:, None, :], lay.ext_cols[ci])
+    n_cam = n @ R_c  # R_c^T n
+    dtrue_dxy = (-(z / q) * L)[:, None] * n_cam[:, :2]
+    if o.depth_kind == "radial":
         dtrue_dxy = dtrue_dxy + (z / L)[:, None] * xy
     dintr = (wd * dm_dt)[:, None] * np.einsum("mi,mik->mk", dtrue_dxy, dxy)
-    _put(X, dintr[:, None, :], lay.tof_cols)
-    _put(X, (wd[:, None] * dm_dp)[:, None, :], lay.dm_cols)
+    _put(X, dintr[:, None, :], lay.intr_cols[ci])
+    _put(X, (wd[:, None] * dm_dp)[:, None, :], lay.dm_cols[ci])
     return rows, r, vi, X
 
 
@@ -373,34 +424,34 @@ def pieces(st: State, data: Data, lay: Layout, w: dict[str, Any], *, jac: bool =
            chunk_rows: int | None = None) -> Iterator[Piece]:
     """The weighted residuals (and Jacobian) of all rows, a few whole views at a time.
 
-    w : {"rgb", "tof", "depth"} -> weight (1 / sigma), a scalar or one per view (V,).
+    w : {block key: weight (1 / sigma)}, a scalar or one per view (V,).
     Each Piece covers the views of one :func:`view_groups` range, so its arrays are
     O(chunk_rows) whatever the number of views (default CHUNK_ROWS, or
     RESIDUAL_CHUNK_ROWS without ``jac``).
     """
     if chunk_rows is None:
         chunk_rows = CHUNK_ROWS if jac else RESIDUAL_CHUNK_ROWS
-    V = len(st.R_v)
-    n_rgb, n_tof, n_d = data.n_rows
+    V = len(st.R_ref_board)
+    offs = data.offsets()
     blocks = []
-    for key, n, vi, fn in (("rgb", n_rgb, data.rgb_vi, _rgb_rows), ("tof", n_tof, data.tof_vi, _tof_rows),
-                           ("depth", n_d, data.d_vi, _depth_rows)):
+    for (key, kind, ci), n in zip(data.blocks(), data.n_rows):
         if n:
             wv = np.broadcast_to(np.asarray(w[key], float), (max(V, 1),))
-            blocks.append((fn, wv) + _by_view(vi, V))
+            fn = _reproj_rows if kind == "reproj" else _depth_rows
+            blocks.append((fn, ci, wv, offs[key]) + _by_view(data.block_obs(kind, ci).vi, V))
     for a, b in view_groups(data, V, chunk_rows):
         parts = []
-        for fn, wv, order, starts in blocks:
+        for fn, ci, wv, row0, order, starts in blocks:
             idx = np.arange(starts[a], starts[b]) if order is None else order[starts[a]:starts[b]]
             if len(idx):
-                parts.append(fn(st, data, lay, idx, wv, jac))
+                parts.append(fn(st, data, lay, ci, idx, wv, row0, jac))
         if not parts:
             continue
         if len(parts) == 1:
             rows, r, vi, J = parts[0]
         else:
             vi = np.concatenate([p[2] for p in parts])
-            o = np.argsort(vi, kind="stable")  # per view: RGB rows, then ToF, then depth
+            o = np.argsort(vi, kind="stable")  # per view: the blocks in row order
             vi = vi[o]
             rows = np.concatenate([p[0] for p in parts])[o]
             r = np.concatenate([p[1] for p in parts])[o]
@@ -481,7 +532,7 @@ class Normal:
 def normal_equations(st: State, data: Data, lay: Layout, w: dict[str, Any], *,
                      chunk_rows: int | None = None) -> Normal:
     """Accumulate :class:`Normal` view by view from :func:`pieces` (w, chunk_rows as there)."""
-    ns, V = lay.n_shared, len(st.R_v)
+    ns, V = lay.n_shared, len(st.R_ref_board)
     A, g = np.zeros((ns, ns)), np.zeros(ns)
     W, U, gp = np.zeros((V, ns, 6)), np.zeros((V, 6, 6)), np.zeros((V, 6))
     r = np.empty(sum(data.n_rows))
