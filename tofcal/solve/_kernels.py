@@ -1,13 +1,38 @@
-"""Vectorized projection / unprojection with analytic Jacobians for the joint stereo solve.
+"""Vectorized projection / unprojection with analytic Jacobians (the one projection kernel).
 
-Intrinsics vectors are ``[fx, fy, cx, cy, d_0 .. d_{n-1}]`` with the distortion in OpenCV
-order (k1 k2 p1 p2 k3 [k4 k5 k6]); pixels in the OpenCV centre convention
-(docs/conventions.md). All functions take (M, ...) stacks and return (M, ...) stacks.
+Intrinsics vectors are ``[fx, fy, cx, cy, d_0 .. d_{n-1}]``; pixels in the OpenCV centre
+convention, zero skew (docs/conventions.md, "Lens model"). ``lens_model`` selects the
+distortion:
+
+- ``"opencv"`` (also ``"opencv5"``, ``"opencv8"``): OpenCV order (k1 k2 p1 p2 k3 [k4 k5 k6]),
+  any n <= 8 (missing coefficients are 0), as ``cv2.projectPoints``;
+- ``"fisheye"``: Kannala-Brandt equidistant (k1 k2 k3 k4), as ``cv2.fisheye.projectPoints``:
+  ``theta = atan(r)``, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
+  distorted point ``(theta_d / r) (x, y)`` with ``r = |(x, y)|``.
+
+All functions take (M, ...) stacks and return (M, ...) stacks.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+#: lens-model names of the OpenCV (polynomial / rational) branch
+OPENCV_MODELS = ("opencv", "opencv5", "opencv8")
+#: below this radius (normalized units) the fisheye terms that are 0/0 at r = 0 use their
+#: Taylor series in r^2 (truncation error ~ r^4 = 1e-16)
+_FISHEYE_SERIES_R = 1e-4
+#: below this rotation angle (rad) the Rodrigues coefficients use their Taylor series
+_RODRIGUES_SERIES_RAD = 1e-4
+
+
+def _distortion(lens_model: str):
+    """The distortion function of a lens model name (ValueError for an unknown one)."""
+    if lens_model in OPENCV_MODELS:
+        return distort
+    if lens_model == "fisheye":
+        return distort_fisheye
+    raise ValueError(f"unknown lens model {lens_model!r}; known: {', '.join(OPENCV_MODELS)}, fisheye")
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -63,15 +88,64 @@ def distort(xy: np.ndarray, dist: np.ndarray, *, jac: bool = True, jac_dist: boo
     return out, Jxy, Jk[:, :, :n]
 
 
-def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True):
+def _fisheye_coefficients(dist: np.ndarray) -> tuple[float, float, float, float]:
+    d = np.asarray(dist, float).ravel()
+    if d.shape != (4,):
+        raise ValueError(f"the fisheye model takes 4 distortion coefficients (k1 k2 k3 k4), "
+                         f"got {d.shape[0]}")
+    return float(d[0]), float(d[1]), float(d[2]), float(d[3])
+
+
+def distort_fisheye(xy: np.ndarray, dist: np.ndarray, *, jac: bool = True,
+                    jac_dist: bool = True):
+    """Kannala-Brandt equidistant distortion (cv2.fisheye) of (M, 2) normalized points.
+
+    dist : (k1, k2, k3, k4). Returns (xyd (M, 2), d xyd / d xy (M, 2, 2), d xyd / d dist
+    (M, 2, 4)), like :func:`distort`. With ``s = theta_d / r``: ``xyd = s xy`` and
+    ``d xyd / d xy = s I + (s'(r) / r) xy xy^T``; at r -> 0, s -> 1 + (k1 - 1/3) r^2 and
+    s'(r) / r -> 2 (k1 - 1/3) (series below ``_FISHEYE_SERIES_R``).
+    """
+    k1, k2, k3, k4 = _fisheye_coefficients(dist)
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    r = np.sqrt(r2)
+    small = r < _FISHEYE_SERIES_R
+    theta = np.arctan(r)
+    t2 = theta * theta
+    poly = 1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+    # theta / r = atan(r) / r = 1 - r^2 / 3 + r^4 / 5 - ...
+    theta_r = np.where(small, 1 - r2 / 3 + r2 * r2 / 5, theta / np.where(small, 1.0, r))
+    s = theta_r * poly
+    out = xy * s[:, None]
+    if not jac:
+        return out, None, None
+    dtheta_d = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    # q = s'(r) / r = (theta_d'(theta) / (1 + r^2) - s) / r^2; with
+    # s = 1 + (k1 - 1/3) r^2 + (k2 - k1 + 1/5) r^4 + O(r^6) its series is 2 s1 + 4 s2 r^2
+    q = np.where(small, 2 * (k1 - 1 / 3) + 4 * (k2 - k1 + 0.2) * r2,
+                 (dtheta_d / (1 + r2) - s) / np.where(small, 1.0, r2))
+    Jxy = q[:, None, None] * xy[:, :, None] * xy[:, None, :]
+    Jxy[:, 0, 0] += s
+    Jxy[:, 1, 1] += s
+    if not jac_dist:
+        return out, Jxy, None
+    # d theta_d / d k_j = theta^(2 j + 3), j = 0..3: d xyd / d k_j = xy (theta / r) theta^(2 j + 2)
+    powers = t2[:, None] ** np.arange(1, 5)[None, :]
+    Jk = xy[:, :, None] * (theta_r[:, None] * powers)[:, None, :]
+    return out, Jxy, Jk
+
+
+def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True, lens_model: str = "opencv"):
     """Project (M, 3) camera-frame points.
 
+    lens_model : ``opencv`` | ``opencv5`` | ``opencv8`` | ``fisheye`` (module docstring).
     Returns (uv (M, 2), d uv / d P (M, 2, 3), d uv / d intr (M, 2, 4 + n)).
     """
+    distort_fn = _distortion(lens_model)
     z = P[:, 2]
     xy = P[:, :2] / z[:, None]
     fx, fy = intr[0], intr[1]
-    xyd, Jxy, Jk = distort(xy, intr[4:], jac=jac)
+    xyd, Jxy, Jk = distort_fn(xy, intr[4:], jac=jac)
     uv = np.stack([fx * xyd[:, 0] + intr[2], fy * xyd[:, 1] + intr[3]], 1)
     if not jac:
         return uv, None, None
@@ -92,12 +166,20 @@ def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True):
     return uv, dP, dI
 
 
-def undistort(uv: np.ndarray, intr: np.ndarray, *, iterations: int = 30) -> np.ndarray:
+def undistort(uv: np.ndarray, intr: np.ndarray, *, lens_model: str = "opencv",
+              iterations: int = 30) -> np.ndarray:
     """Undistorted normalized coordinates (M, 2) of (M, 2) pixels: Newton on the distortion
-    from the distorted coordinates, until every step is below 1e-13 (or ``iterations``)."""
+    from the distorted coordinates, until every step is below 1e-13 (or ``iterations``).
+
+    ``fisheye``: Newton on the angle, ``theta_d(theta) = |xd|``, then ``xy = xd tan(theta) /
+    |xd|``; a pixel with no solution in [0, pi/2) (beyond the model's 90 degrees) is NaN.
+    """
+    distort_fn = _distortion(lens_model)
     fx, fy, cx, cy = intr[:4]
     dist = intr[4:]
     xd = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy], 1)
+    if distort_fn is distort_fisheye:
+        return _undistort_fisheye(xd, dist, iterations)
     xy = xd.copy()
     if np.any(dist):
         for _ in range(iterations):
@@ -112,23 +194,47 @@ def undistort(uv: np.ndarray, intr: np.ndarray, *, iterations: int = 30) -> np.n
     return xy
 
 
-def unproject(uv: np.ndarray, intr: np.ndarray, *, jac: bool = True, iterations: int = 30,
-              xy: np.ndarray | None = None):
+def _undistort_fisheye(xd: np.ndarray, dist: np.ndarray, iterations: int) -> np.ndarray:
+    """(M, 2) distorted normalized -> undistorted normalized points (fisheye), NaN where
+    ``theta_d(theta) = |xd|`` has no solution in [0, pi/2)."""
+    k1, k2, k3, k4 = _fisheye_coefficients(dist)
+    rd = np.hypot(xd[:, 0], xd[:, 1])
+    theta = rd.copy()  # theta_d ~ theta: the equidistant start
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(iterations):
+            t2 = theta * theta
+            f = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
+            df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+            step = f / df
+            theta = theta - step
+            if not np.any(np.abs(step) >= 1e-13):  # every step small (NaN ones do not hold it)
+                break
+        t2 = theta * theta
+        f = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
+        ok = (theta >= 0) & (theta < np.pi / 2) & (np.abs(f) <= 1e-12 * np.maximum(rd, 1.0))
+        scale = np.where(rd > 0, np.tan(theta) / np.where(rd > 0, rd, 1.0), 1.0)
+    return np.where(ok[:, None], xd * scale[:, None], np.nan)
+
+
+def unproject(uv: np.ndarray, intr: np.ndarray, *, jac: bool = True, lens_model: str = "opencv",
+              iterations: int = 30, xy: np.ndarray | None = None):
     """Undistorted normalized coordinates of (M, 2) pixels (:func:`undistort`).
 
     Returns (xy (M, 2), d xy / d intr (M, 2, 4 + n)); the Jacobian follows from the
     implicit function theorem on ``distort(xy) = ((u - cx) / fx, (v - cy) / fy)``.
+    lens_model : as :func:`project`.
     xy : (M, 2) the result of ``undistort(uv, intr)`` when already known (it is not
     recomputed).
     """
+    distort_fn = _distortion(lens_model)
     fx, fy, cx, cy = intr[:4]
     dist = intr[4:]
     if xy is None:
-        xy = undistort(uv, intr, iterations=iterations)
+        xy = undistort(uv, intr, lens_model=lens_model, iterations=iterations)
     if not jac:
         return xy, None
     xd = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy], 1)
-    _, Jxy, Jk = distort(xy, dist)
+    _, Jxy, Jk = distort_fn(xy, dist)
     M = len(xy)
     rhs = np.zeros((M, 2, len(intr)))
     rhs[:, 0, 0] = -xd[:, 0] / fx
