@@ -164,3 +164,67 @@ def test_opencv_branch_unchanged(nd):
     h = np.maximum(np.abs(intr) * 1e-6, 1e-8)
     Jn = _numeric_jacobian(lambda x: K.unproject(uv, x, jac=False)[0], intr, h)
     assert np.max(np.abs(Jn - dxy) / np.maximum(np.abs(Jn).max(axis=(0, 1)), 1e-12)) < FD_RTOL
+
+
+# --- board poses: the kernel single calibration uses for every lens model ---------------------
+
+ROTATIONS = [[0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [0.0, 3.1, 0.2], [-1.2, 0.4, 2.0]]
+
+
+@pytest.mark.parametrize("lens_model", ["opencv5", "opencv8", "fisheye"])
+def test_project_board_matches_cv2_values_and_jacobians(lens_model):
+    """Values and every Jacobian column against cv2.projectPoints / cv2.fisheye.projectPoints
+    (columns rvec, tvec, fx fy cx cy, dist; fisheye: f, c, k, om, T, alpha)."""
+    rng = np.random.default_rng(7)
+    P = np.column_stack([rng.uniform(-300, 300, (30, 2)), np.zeros(30)])
+    intr = FISH_INTR if lens_model == "fisheye" else OPENCV_INTR[:9 if lens_model == "opencv5" else 12]
+    for rv in ROTATIONS:
+        rv, tv = np.array(rv), np.array([20.0, -10.0, 500.0 if lens_model == "fisheye" else 1200.0])
+        uv, J_pose, J_intr = K.project_board(P, rv[None], tv[None], intr, lens_model=lens_model)
+        if lens_model == "fisheye":
+            ref, J = cv2.fisheye.projectPoints(P.reshape(-1, 1, 3), rv, tv, _K(intr), intr[4:])
+            J = J.reshape(-1, 2, 15)
+            J = np.concatenate([J[:, :, 8:14], J[:, :, :8]], axis=2)
+        else:
+            ref, J = cv2.projectPoints(P, rv, tv, _K(intr), intr[4:])
+            J = J.reshape(-1, 2, J.shape[1])
+        ours = np.concatenate([J_pose, J_intr], axis=2)
+        assert np.max(np.abs(uv - ref.reshape(-1, 2))) < 1e-9
+        scale = np.abs(J).max(axis=(0, 1))
+        assert np.max(np.abs(ours - J) / np.maximum(scale, 1e-300)) < 1e-12, rv
+
+
+def test_rodrigues_and_its_jacobian():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(8)
+    v = np.vstack([rng.normal(size=(20, 3)), [[0.0, 0.0, 0.0]],
+                   rng.normal(size=(6, 3)) * np.array([1e-9, 1e-6, 0.99e-4, 1.01e-4, 1e-3, 3.0])[:, None]])
+    R, J = K.rodrigues(v)
+    assert np.max(np.abs(R - Rotation.from_rotvec(v).as_matrix())) < 1e-15
+    # d (R p) / d v = -skew(R p) J, against central differences; the small angles, where the
+    # series applies (and cv2.Rodrigues's own Jacobian loses ~1e-10), included
+    p = np.array([120.0, -80.0, 30.0])
+    for k in range(len(v)):
+        ana = -K.skew((R[k] @ p)[None])[0] @ J[k]
+        num = np.stack([(K.rodrigues(v[k] + d)[0][0] @ p - K.rodrigues(v[k] - d)[0][0] @ p) / 2e-6
+                        for d in np.eye(3) * 1e-6], axis=1)
+        assert np.max(np.abs(ana - num)) < 1e-7 * np.linalg.norm(p), k
+    # at small angles: J = I + skew(v) / 2 + O(|v|^2)
+    small = np.linalg.norm(v, axis=1) < 2e-4
+    assert np.max(np.abs(J[small] - np.eye(3) - K.skew(v[small]) / 2)) < 1e-8
+
+
+def test_series_branches_match_the_exact_formulas(monkeypatch):
+    """The Taylor series (used below 1e-4) against the exact formulas at 1e-2, where both are
+    good to ~1e-12 (series truncation ~ x^6 or x^4 * x^2, rounding 1e-16 / x^2): a wrong
+    series coefficient shows as ~1e-4."""
+    x = np.array([0.6e-2, -0.8e-2])
+    exact_fe = K.distort_fisheye(x[None], FISH_INTR[4:])
+    exact_rot = K.rodrigues(np.r_[x, 0.3e-2][None])
+    monkeypatch.setattr(K, "_FISHEYE_SERIES_R", 1.0)
+    monkeypatch.setattr(K, "_RODRIGUES_SERIES_RAD", 1.0)
+    series_fe = K.distort_fisheye(x[None], FISH_INTR[4:])
+    series_rot = K.rodrigues(np.r_[x, 0.3e-2][None])
+    for a, b in zip(exact_fe + exact_rot, series_fe + series_rot):
+        assert np.max(np.abs(a - b)) < 1e-11 * max(1.0, np.abs(a).max())

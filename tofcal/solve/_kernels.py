@@ -150,13 +150,14 @@ def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True, lens_model: st
     if not jac:
         return uv, None, None
     M = len(z)
-    dxy_dP = np.zeros((M, 2, 3))
-    dxy_dP[:, 0, 0] = 1 / z
-    dxy_dP[:, 1, 1] = 1 / z
-    dxy_dP[:, 0, 2] = -xy[:, 0] / z
-    dxy_dP[:, 1, 2] = -xy[:, 1] / z
+    # d uv / d P = F Jxy d(x/z, y/z) / d P, the product written out (4x faster than einsum)
+    iz = 1 / z
+    dP = np.empty((M, 2, 3))
+    dP[:, :, 0] = Jxy[:, :, 0] * iz[:, None]
+    dP[:, :, 1] = Jxy[:, :, 1] * iz[:, None]
+    dP[:, :, 2] = Jxy[:, :, 0] * (-xy[:, 0] / z)[:, None] + Jxy[:, :, 1] * (-xy[:, 1] / z)[:, None]
     F = np.array([fx, fy])
-    dP = F[None, :, None] * np.einsum("mij,mjk->mik", Jxy, dxy_dP)
+    dP *= F[None, :, None]
     dI = np.zeros((M, 2, len(intr)))
     dI[:, 0, 0] = xyd[:, 0]
     dI[:, 1, 1] = xyd[:, 1]
@@ -164,6 +165,57 @@ def project(P: np.ndarray, intr: np.ndarray, *, jac: bool = True, lens_model: st
     dI[:, 1, 3] = 1.0
     dI[:, :, 4:] = F[None, :, None] * Jk
     return uv, dP, dI
+
+
+def rodrigues(rvecs: np.ndarray, *, jac: bool = True):
+    """(V, 3) rotation vectors (axis times angle) -> (R (V, 3, 3), J (V, 3, 3)).
+
+    ``R = I + (sin t / t) [v]x + ((1 - cos t) / t^2) [v]x^2`` with ``t = |v|``, and J is SO(3)'s
+    left Jacobian ``I + ((1 - cos t) / t^2) [v]x + ((t - sin t) / t^3) [v]x^2``, so that
+    ``d (R(v) p) / d v = -skew(R p) @ J`` (None when ``jac`` is False). Below
+    ``_RODRIGUES_SERIES_RAD`` the coefficients use their Taylor series.
+    """
+    v = np.asarray(rvecs, float).reshape(-1, 3)
+    t2 = np.sum(v * v, axis=1)
+    t = np.sqrt(t2)
+    small = t < _RODRIGUES_SERIES_RAD
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, np.sin(t) / ts)
+    b = np.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, 2 * np.sin(t / 2) ** 2 / (ts * ts))
+    S = skew(v)
+    S2 = S @ S
+    eye = np.eye(3)[None]
+    R = eye + a[:, None, None] * S + b[:, None, None] * S2
+    if not jac:
+        return R, None
+    c = np.where(small, 1 / 6 - t2 / 120 + t2 * t2 / 5040, (t - np.sin(t)) / (ts * ts * ts))
+    return R, eye + b[:, None, None] * S + c[:, None, None] * S2
+
+
+def project_board(points_board: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray,
+                  intr: np.ndarray, *, view: np.ndarray | None = None, jac: bool = True,
+                  lens_model: str = "opencv"):
+    """Project board points through per-view poses ``R_cam_board`` (Rodrigues), ``t_cam_board``.
+
+    points_board : (N, 3) mm; rvecs, tvecs : (V, 3); view : (N,) int, the pose of each point
+    (default: all 0). Returns (uv (N, 2), d uv / d (rvec, tvec) of the point's view (N, 2, 6),
+    d uv / d intr (N, 2, 4 + n)), the Jacobians None when ``jac`` is False.
+    """
+    P = np.asarray(points_board, float)
+    view = np.zeros(len(P), int) if view is None else np.asarray(view)
+    R, Jl = rodrigues(rvecs, jac=jac)
+    RP = np.einsum("nij,nj->ni", R[view], P)
+    uv, dP, dI = project(RP + np.asarray(tvecs, float).reshape(-1, 3)[view], intr, jac=jac,
+                         lens_model=lens_model)
+    if not jac:
+        return uv, None, None
+    # -dP @ skew(RP) @ J: the rows of dP @ skew(RP) are (row of dP) x RP
+    a, b = dP, RP[:, None, :]
+    cross = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    d_rvec = -(cross @ Jl[view])
+    return uv, np.concatenate([d_rvec, dP], axis=2), dI
 
 
 def undistort(uv: np.ndarray, intr: np.ndarray, *, lens_model: str = "opencv",

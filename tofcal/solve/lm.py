@@ -31,24 +31,26 @@ LOSSES = ("linear", "huber", "soft_l1")
 
 def project_with_jacobian(points_obj: np.ndarray, rvec: np.ndarray, tvec: np.ndarray,
                           fx: float, fy: float, cx: float, cy: float,
-                          dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project board points through a pose and an OpenCV camera, with the analytic Jacobian.
+                          dist: np.ndarray, *, lens_model: str = "opencv"
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Project board points through a pose and a camera, with the analytic Jacobian.
 
     points_obj : (N, 3) float, mm, in the board (object) frame.
     rvec, tvec : (3,) pose ``R_cam_board`` (Rodrigues) and ``t_cam_board`` (mm).
-    dist : (n,) OpenCV-ordered distortion, n in (4, 5, 8).
+    dist : (n,) distortion of ``lens_model`` (OpenCV order, n <= 8; or fisheye k1..k4).
     Returns ``px`` (N, 2) and ``J`` (2N, 10 + n): rows x0, y0, x1, y1, ...; columns
-    rvec (3), tvec (3), fx, fy, cx, cy, dist (n). Derivatives are cv2.projectPoints'
-    analytic ones (checked against finite differences in tests/test_lm.py).
+    rvec (3), tvec (3), fx, fy, cx, cy, dist (n), as cv2.projectPoints lays them out.
+    Computed by :func:`tofcal.solve._kernels.project_board` (checked against finite
+    differences and cv2.projectPoints in tests/test_lm.py).
     """
-    import cv2
+    from ._kernels import project_board
 
-    p = np.ascontiguousarray(points_obj, dtype=np.float64).reshape(-1, 3)
-    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    d = np.ascontiguousarray(dist, dtype=np.float64).ravel()
-    px, J = cv2.projectPoints(p, np.asarray(rvec, np.float64).reshape(3, 1),
-                              np.asarray(tvec, np.float64).reshape(3, 1), K, d)
-    return px.reshape(-1, 2), np.asarray(J, dtype=np.float64)
+    p = np.asarray(points_obj, dtype=np.float64).reshape(-1, 3)
+    intr = np.concatenate([[fx, fy, cx, cy], np.asarray(dist, dtype=np.float64).ravel()])
+    px, J_pose, J_intr = project_board(p, np.asarray(rvec, float).reshape(1, 3),
+                                       np.asarray(tvec, float).reshape(1, 3), intr,
+                                       lens_model=lens_model)
+    return px, np.concatenate([J_pose, J_intr], axis=2).reshape(2 * len(p), -1)
 
 
 # --- robust losses ----------------------------------------------------------------------

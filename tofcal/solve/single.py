@@ -18,7 +18,8 @@ import numpy as np
 from ..camera import LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..report.stats import error_stats, per_view_entry
-from .lm import block_covariance, project_with_jacobian, solve_block_lm
+from ._kernels import project_board
+from .lm import block_covariance, solve_block_lm
 
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 MIN_POINTS_PER_VIEW = 6
@@ -93,6 +94,7 @@ class _Intrinsics:
 
     def __init__(self, camera: CameraModel, *, fix_k3: bool, fix_tangential: bool,
                  fix_aspect: bool, fix_principal_point: bool, aspect: float):
+        self.lens_model = camera.lens_model
         self.nd = LENS_MODELS[camera.lens_model]
         self.fix_aspect = fix_aspect
         self.aspect = float(aspect)
@@ -115,6 +117,11 @@ class _Intrinsics:
     def split(self, x: np.ndarray):
         fy = self.aspect * x[0] if self.fix_aspect else x[1]
         return x[0], fy, x[2], x[3], x[4:]
+
+    def kernel_vector(self, x: np.ndarray) -> np.ndarray:
+        """(4 + nd,) intrinsics ``[fx, fy, cx, cy, dist]`` for the projection kernel."""
+        fx, fy, cx, cy, d = self.split(x)
+        return np.concatenate([[fx, fy, cx, cy], d])
 
     def jacobian(self, J_intr: np.ndarray) -> np.ndarray:
         """(m, 4 + nd) d(px)/d(fx, fy, cx, cy, dist) -> d(px)/d(x) with the aspect tie."""
@@ -227,15 +234,31 @@ def _pnp(P: np.ndarray, p: np.ndarray, camera: CameraModel):
 
 # --- residuals ----------------------------------------------------------------------------
 
+def _project_views(obj: list[np.ndarray], poses: list[np.ndarray], x: np.ndarray,
+                   intr: _Intrinsics, *, jac: bool = True):
+    """Project every view's board points in one kernel call.
+
+    Returns per view (px (N_i, 2), d px / d pose (2 N_i, 6), d px / d x (2 N_i, len(x))),
+    rows x0, y0, x1, y1, ... (the Jacobians None when ``jac`` is False).
+    """
+    sizes = [len(P) for P in obj]
+    view = np.repeat(np.arange(len(obj)), sizes)
+    pose = np.asarray(poses, float).reshape(-1, 6)
+    uv, J_pose, J_intr = project_board(np.concatenate(obj), pose[:, :3], pose[:, 3:],
+                                       intr.kernel_vector(x), view=view, jac=jac,
+                                       lens_model=intr.lens_model)
+    ends = np.cumsum(sizes)[:-1]
+    if not jac:
+        return [(px, None, None) for px in np.split(uv, ends)]
+    J_pose = np.split(J_pose.reshape(-1, 6), 2 * ends)
+    J_intr = np.split(intr.jacobian(J_intr.reshape(-1, J_intr.shape[2])), 2 * ends)
+    return list(zip(np.split(uv, ends), J_pose, J_intr))
+
+
 def _make_fun(obj: list[np.ndarray], img: list[np.ndarray], intr: _Intrinsics):
     def fun(xg: np.ndarray, xl: list[np.ndarray]):
-        fx, fy, cx, cy, d = intr.split(xg)
-        blocks = []
-        for P, p, pose in zip(obj, img, xl):
-            px, J = project_with_jacobian(P, pose[:3], pose[3:], fx, fy, cx, cy, d)
-            r = (px - p).ravel()
-            blocks.append((r, intr.jacobian(J[:, 6:]), J[:, :6]))
-        return blocks
+        return [((px - p).ravel(), J_intr, J_pose)
+                for p, (px, J_pose, J_intr) in zip(img, _project_views(obj, xl, xg, intr))]
     return fun
 
 
@@ -367,12 +390,9 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
         return res
 
     def all_residuals(xg, active):
-        fx, fy, cx, cy, d = intr.split(xg)
-        out = {}
-        for i in active:
-            px, _ = project_with_jacobian(obj[i], poses[i][:3], poses[i][3:], fx, fy, cx, cy, d)
-            out[i] = img[i] - px
-        return out
+        proj = _project_views([obj[i] for i in active], [poses[i] for i in active], xg, intr,
+                              jac=False)
+        return {i: img[i] - px for i, (px, _, _) in zip(active, proj)}
 
     lm = run(xg, active)
     xg = lm.x_global
