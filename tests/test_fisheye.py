@@ -228,3 +228,189 @@ def test_series_branches_match_the_exact_formulas(monkeypatch):
     series_rot = K.rodrigues(np.r_[x, 0.3e-2][None])
     for a, b in zip(exact_fe + exact_rot, series_fe + series_rot):
         assert np.max(np.abs(a - b)) < 1e-11 * max(1.0, np.abs(a).max())
+
+
+# --- CameraModel and geometry --------------------------------------------------------------------
+
+from tofcal.board import Board  # noqa: E402
+from tofcal.camera import DIST_NAMES, CameraModel  # noqa: E402
+from tofcal.errors import InputError  # noqa: E402
+from tofcal.geometry import (R_from_rvec, points_from_depth, project_points,  # noqa: E402
+                             rays_from_pixels, undistort_pixels)
+from tofcal.solve.single import calibrate_single  # noqa: E402
+
+FISH = CameraModel((1280, 960), *FISH_INTR[:4], tuple(FISH_INTR[4:]), "fisheye")
+
+
+def test_fisheye_camera_model():
+    assert FISH.dist == (0.05, -0.01, 0.004, -0.001) and DIST_NAMES["fisheye"] == ("k1", "k2", "k3", "k4")
+    assert CameraModel.from_dict(FISH.to_dict()) == FISH
+    assert FISH.to_dict()["lens_model"] == "fisheye"
+    with pytest.raises(InputError, match="lens model fisheye takes 4"):
+        CameraModel((640, 480), 300, 300, 320, 240, (0.1,) * 5, "fisheye")
+    # never guessed from the count: 4 coefficients are OpenCV's k1 k2 p1 p2
+    assert CameraModel.from_K(FISH.K, FISH.dist, FISH.image_size).lens_model == "opencv5"
+    assert CameraModel.from_K(FISH.K, FISH.dist, FISH.image_size, "fisheye") == FISH
+
+
+def test_geometry_dispatches_on_the_lens_model():
+    P = _points_in_cone(1000, 60.0, seed=9)
+    px = project_points(P, FISH)
+    ref, _ = cv2.fisheye.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), FISH.K,
+                                       FISH.dist_array)
+    assert np.max(np.abs(px - ref.reshape(-1, 2))) < 1e-9
+    assert np.array_equal(FISH.project(P), px)
+    # cv2.fisheye.undistortPoints gives our rays back (and we give its back)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+    cv_xy = cv2.fisheye.undistortPoints(px.reshape(-1, 1, 2), FISH.K, FISH.dist_array,
+                                        criteria=crit).reshape(-1, 2)
+    xy = undistort_pixels(px, FISH)
+    assert np.max(np.abs(xy - cv_xy)) < 1e-10
+    assert np.max(np.abs(xy - P[:, :2] / P[:, 2:])) < 1e-11
+    np.testing.assert_allclose(points_from_depth(px, P[:, 2], FISH), P, atol=1e-7)
+    np.testing.assert_allclose(points_from_depth(px, np.linalg.norm(P, axis=1), FISH,
+                                                 depth_kind="radial"), P, atol=1e-7)
+    assert np.array_equal(rays_from_pixels(px, FISH)[:, :2], xy)
+    # the same numbers through an OpenCV camera are OpenCV's (the opencv branch is untouched)
+    cam5 = CameraModel((1280, 960), 900.0, 905.0, 640.0, 480.0, (-0.25, 0.1, 0.001, -0.002, -0.02))
+    P5 = _points_in_cone(300, 30.0, seed=10)
+    ref5, _ = cv2.projectPoints(P5, np.zeros(3), np.zeros(3), cam5.K, cam5.dist_array)
+    assert np.max(np.abs(project_points(P5, cam5) - ref5.reshape(-1, 2))) < 1e-9
+
+
+# --- calibrating a 120 degree lens ---------------------------------------------------------------
+
+BOARD = Board.parse("checkerboard:9x6:40")
+#: the angles (deg) of the board centres off the optical axis: the views fill the 120 deg field
+OFF_AXIS_DEG = (0, 12, 12, 25, 25, 25, 35, 35, 35, 42, 42, 42, 48, 48, 48)
+NOISE_PX = 0.1
+
+
+def fisheye_views(*, seed=0, noise=NOISE_PX, camera=FISH):
+    """15 views of the 9x6 / 40 mm board 0.4-0.9 m away, one per ``OFF_AXIS_DEG``: the board
+    faces the camera, tilted 15-45 deg about a random axis, and lies wholly inside the image
+    (5 px margin). Corners get Gaussian noise (px). Returns (obj, img, poses (R, t))."""
+    rng = np.random.default_rng(seed)
+    P = BOARD.object_points()
+    centre = np.array([*BOARD.centre_mm, 0.0])
+    w, h = camera.image_size
+    obj, img, poses = [], [], []
+    for off_deg in OFF_AXIS_DEG:
+        while True:
+            off, az = np.radians(off_deg), rng.uniform(0, 2 * np.pi)
+            ray = np.array([np.sin(off) * np.cos(az), np.sin(off) * np.sin(az), np.cos(off)])
+            x_b = np.cross([0.0, 1.0, 0.0], ray)
+            x_b /= np.linalg.norm(x_b)
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            R = R_from_rvec(axis * np.radians(rng.uniform(15, 45))) @ np.column_stack(
+                [x_b, np.cross(ray, x_b), ray])
+            t = rng.uniform(400, 900) * ray - R @ centre
+            X = P @ R.T + t
+            if np.all(X[:, 2] > 0):
+                px = project_points(X, camera)
+                if np.all(px >= 5) and np.all(px <= [w - 6, h - 6]):
+                    break
+        obj.append(P.copy())
+        img.append(px + rng.normal(scale=noise, size=px.shape))
+        poses.append((R, t))
+    return obj, img, poses
+
+
+def _covered_pixels(poses, camera, n=20):
+    """(15 n^2, 2) pixels of the board area (outer corners) in every view."""
+    u, v = np.meshgrid(np.linspace(0, 8 * 40.0, n), np.linspace(0, 5 * 40.0, n))
+    G = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
+    return np.concatenate([project_points(G @ R.T + t, camera) for R, t in poses])
+
+
+def _projection_difference(result, truth, pixels):
+    """|projection by the fit - pixel| for the true rays of ``pixels`` (px), and its standard
+    deviation predicted by the fit's covariance: sqrt(trace(J C J^T)), J = d uv / d intrinsics
+    for the fixed ray."""
+    c = result.camera
+    X = np.column_stack([undistort_pixels(pixels, truth), np.ones(len(pixels))])
+    intr = np.array([c.fx, c.fy, c.cx, c.cy, *c.dist])
+    uv, _, J = K.project(X, intr, lens_model=c.lens_model)
+    full = ["fx", "fy", "cx", "cy", *DIST_NAMES[c.lens_model]]
+    J = J[:, :, [full.index(n) for n in result.param_names]]
+    C = np.einsum("nij,jk,nlk->nil", J, result.covariance, J)
+    return np.linalg.norm(uv - pixels, axis=1), np.sqrt(np.trace(C, axis1=1, axis2=2))
+
+
+def _z(result, truth):
+    est = np.array([result.camera.fx, result.camera.fy, result.camera.cx, result.camera.cy,
+                    *result.camera.dist])
+    std = np.array([result.std[k] for k in ("fx", "fy", "cx", "cy")] + result.std["dist"])
+    return (est - np.array([truth.fx, truth.fy, truth.cx, truth.cy, *truth.dist])) / std
+
+
+def test_fisheye_calibration_recovers_a_120_degree_lens_and_opencv5_cannot(capsys):
+    """15 views over the whole 120 deg field, 0.1 px noise.
+
+    fisheye: every parameter within 4 of its standard errors, the noise estimate within 10 %
+    of the injected 0.1 px (the fit has 1500 degrees of freedom: sampling error 2 %), and the
+    projection of the true rays within 4 predicted standard deviations at every pixel the board
+    covered. opencv5 on the same corners: a model error, not noise: its noise estimate over
+    1.5x the injected one and projection differences many times its own uncertainty.
+    """
+    obj, img, poses = fisheye_views(seed=0)
+    off_axis = max(np.degrees(np.arctan(np.hypot(*(P @ R.T + t)[:, :2].T) / (P @ R.T + t)[:, 2])).max()
+                   for P, (R, t) in zip(obj, poses))
+    assert off_axis > 58.0  # the corners reach the edge of the 120 deg field
+    px = _covered_pixels(poses, FISH)
+
+    r = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye")
+    assert r.camera.lens_model == "fisheye" and r.warnings == [] and r.excluded == {}
+    assert r.param_names == ["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"]
+    z = _z(r, FISH)
+    assert np.all(np.abs(z) < 4.0), z
+    assert r.sigma_px == pytest.approx(NOISE_PX, rel=0.1)
+    diff, sd = _projection_difference(r, FISH, px)
+    assert np.max(diff / sd) < 4.0
+
+    r5 = calibrate_single(obj, img, FISH.image_size, lens_model="opencv5", reject_outliers=False)
+    diff5, sd5 = _projection_difference(r5, FISH, px)
+    assert r5.sigma_px > 1.5 * NOISE_PX
+    assert np.max(diff5 / sd5) > 4.0 and np.max(diff5) > 10 * np.max(diff)
+    with capsys.disabled():
+        print(f"\n120 deg fisheye, 0.1 px noise: fisheye RMS {r.rms_px:.4f} px (sigma "
+              f"{r.sigma_px:.4f}), projection difference max {diff.max():.3f} px (predicted std "
+              f"max {sd.max():.3f}), fx {r.camera.fx:.2f} +- {r.std['fx']:.2f}; opencv5 RMS "
+              f"{r5.rms_px:.4f} px (sigma {r5.sigma_px:.4f}), projection difference max "
+              f"{diff5.max():.1f} px, median {np.median(diff5):.1f} px")
+
+
+def test_fisheye_initialization_converges_on_strong_lenses():
+    """Zhang's closed form on the raw corners of a wide lens can fail outright (a 120 deg lens
+    with k = (-0.08, 0.03, -0.01, 0.002), seed 18 here: its centre + f fallback put f at 6x the
+    truth and LM needed 240 iterations); the equidistant scan starts within a few % and LM
+    converges in a few iterations, for lenses on both sides of the equidistant one."""
+    from tofcal.solve.single import fisheye_zhang_intrinsics
+
+    for k, seed in (((-0.08, 0.03, -0.01, 0.002), 18), ((0.2, -0.05, 0.02, -0.004), 3)):
+        theta = np.pi / 3  # 120 deg across the width
+        f = 640 / (theta * (1 + k[0] * theta ** 2 + k[1] * theta ** 4 + k[2] * theta ** 6
+                            + k[3] * theta ** 8))
+        cam = FISH.with_(fx=f, fy=1.0007 * f, dist=k)
+        obj, img, _ = fisheye_views(seed=seed, camera=cam)
+        K0, how = fisheye_zhang_intrinsics(obj, img, cam.image_size)
+        assert how == "zhang" and abs(K0[0, 0] / f - 1) < 0.05 and abs(K0[0, 2] - cam.cx) < 20
+        r = calibrate_single(obj, img, cam.image_size, lens_model="fisheye")
+        assert r.n_iterations < 20 and np.all(np.abs(_z(r, cam)) < 4.0)
+
+
+def test_fisheye_fix_k3_holds_k3_and_k4_and_fix_tangential_is_a_no_op():
+    obj, img, _ = fisheye_views(seed=1)
+    free = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye")
+    same = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye", fix_tangential=True)
+    assert same.param_names == free.param_names and same.camera == free.camera
+    held = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye", fix_k3=True)
+    assert held.param_names == ["fx", "fy", "cx", "cy", "k1", "k2"]
+    assert held.camera.dist[2:] == (0.0, 0.0) and held.std["dist"][2:] == [0.0, 0.0]
+    assert held.std["dist"][0] > 0 and held.std["dist"][1] > 0
+    # from an OpenCV camera: its distortion means nothing here, so it starts at 0
+    init = CameraModel(FISH.image_size, 580.0, 580.0, 640.0, 480.0, (-0.3, 0.1, 0.0, 0.0, 0.0))
+    r = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye", init=init)
+    assert r.options["init"] == "given"
+    assert np.allclose(_z(r, FISH), _z(free, FISH), atol=0.01)

@@ -257,8 +257,8 @@ def test_build_summary_comparisons_and_gates(tmp_path):
            "'cameras.rgb.dist' must be finite"),
           ([640, 0], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 5, {}, "two positive whole numbers"),
           ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 2]], [0] * 5, {}, "is not a camera matrix"),
-          ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 4, {"lens_model": "fisheye"},
-           "unknown lens model 'fisheye'"),
+          ([640, 480], [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [0] * 4, {"lens_model": "scaramuzza"},
+           "unknown lens model 'scaramuzza'"),
       ]],
 ])
 def test_bad_calib_one_line(tmp_path, capsys, content, message):

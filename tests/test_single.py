@@ -312,7 +312,7 @@ def test_input_validation():
     with pytest.raises(InputError, match="image points must have shape"):
         calibrate_single(obj, [p[:5] for p in img], TRUE.image_size)
     with pytest.raises(InputError, match="unknown lens model"):
-        calibrate_single(obj, img, TRUE.image_size, lens_model="fisheye")
+        calibrate_single(obj, img, TRUE.image_size, lens_model="scaramuzza")
     bumpy = [P + np.array([0, 0, 1.0]) for P in obj]
     with pytest.raises(InputError, match="not on the z = 0 plane"):
         calibrate_single(bumpy, img, TRUE.image_size)

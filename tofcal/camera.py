@@ -1,8 +1,9 @@
-"""Camera model: pinhole intrinsics plus OpenCV-ordered distortion.
+"""Camera model: pinhole intrinsics plus a lens model's distortion.
 
 Conventions (docs/conventions.md): image size is (width, height); pixel (0, 0) is the
 centre of the top-left pixel (OpenCV); distortion is in OpenCV order
-(k1, k2, p1, p2, k3[, k4, k5, k6]).
+(k1, k2, p1, p2, k3[, k4, k5, k6]) for ``opencv5`` / ``opencv8``, and (k1, k2, k3, k4) of
+cv2.fisheye's equidistant model for ``fisheye``.
 """
 
 from __future__ import annotations
@@ -14,7 +15,12 @@ import numpy as np
 
 from .errors import InputError
 
-LENS_MODELS = {"opencv5": 5, "opencv8": 8}
+#: lens model -> number of distortion coefficients (docs/conventions.md, "Lens model")
+LENS_MODELS = {"opencv5": 5, "opencv8": 8, "fisheye": 4}
+#: lens model -> the names of its distortion coefficients, in order
+DIST_NAMES = {"opencv5": ("k1", "k2", "p1", "p2", "k3"),
+              "opencv8": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+              "fisheye": ("k1", "k2", "k3", "k4")}
 
 
 @dataclass(frozen=True)
@@ -23,7 +29,8 @@ class CameraModel:
 
     image_size : (width, height) in px.
     fx, fy, cx, cy : px, OpenCV pixel-centre convention.
-    dist : distortion coefficients, OpenCV order; 5 for ``opencv5``, 8 for ``opencv8``.
+    dist : distortion coefficients, ``DIST_NAMES[lens_model]``: 5 for ``opencv5``, 8 for
+        ``opencv8`` (OpenCV order), 4 for ``fisheye`` (cv2.fisheye's k1 k2 k3 k4).
     """
 
     image_size: tuple[int, int]
@@ -61,7 +68,7 @@ class CameraModel:
 
     @property
     def dist_array(self) -> np.ndarray:
-        """(n,) float distortion coefficients, OpenCV order."""
+        """(n,) float distortion coefficients, in ``DIST_NAMES[lens_model]`` order."""
         return np.asarray(self.dist, dtype=float)
 
     @property
@@ -85,7 +92,7 @@ class CameraModel:
         if K.shape != (3, 3):
             raise InputError(f"K must be 3x3, got shape {K.shape}")
         d = [float(x) for x in np.ravel(dist)]
-        if lens_model is None:
+        if lens_model is None:  # OpenCV has no 4-coefficient model here: fisheye is never guessed
             lens_model = "opencv8" if len(d) > 5 else "opencv5"
         return cls(
             image_size=tuple(image_size),

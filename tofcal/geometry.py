@@ -72,9 +72,19 @@ def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return np.stack([xd, yd], axis=1)
 
 
+def _kernel_intrinsics(camera: CameraModel) -> np.ndarray:
+    return np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist], float)
+
+
 def project_points(points_cam: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """(N, 3) points in the camera frame (mm) -> (N, 2) pixels (OpenCV model)."""
+    """(N, 3) points in the camera frame (mm) -> (N, 2) pixels through ``camera.lens_model``
+    (OpenCV's model as cv2.projectPoints; ``fisheye`` as cv2.fisheye.projectPoints, by the
+    projection kernel tofcal.solve._kernels)."""
     p = _as_points(points_cam, 3)
+    if camera.lens_model == "fisheye":
+        from .solve._kernels import project
+
+        return project(p, _kernel_intrinsics(camera), jac=False, lens_model="fisheye")[0]
     xy = p[:, :2] / p[:, 2:3]
     xyd = distort_normalized(xy, camera.dist_array)
     return np.stack([camera.fx * xyd[:, 0] + camera.cx, camera.fy * xyd[:, 1] + camera.cy], axis=1)
@@ -82,10 +92,19 @@ def project_points(points_cam: np.ndarray, camera: CameraModel) -> np.ndarray:
 
 def undistort_pixels(pixels: np.ndarray, camera: CameraModel, *, iterations: int = 100,
                      eps: float = 1e-12) -> np.ndarray:
-    """(N, 2) distorted pixels -> (N, 2) normalized undistorted coordinates (x/z, y/z)."""
+    """(N, 2) distorted pixels -> (N, 2) normalized undistorted coordinates (x/z, y/z).
+
+    OpenCV models: cv2.undistortPoints; ``fisheye``: Newton on the ray angle (the projection
+    kernel, tofcal.solve._kernels.undistort), NaN for a pixel beyond the model's 90 degrees.
+    """
     import cv2
 
     px = _as_points(pixels, 2, "pixels")
+    if camera.lens_model == "fisheye":
+        from .solve._kernels import undistort
+
+        return undistort(px, _kernel_intrinsics(camera), lens_model="fisheye",
+                         iterations=iterations)
     if not np.any(camera.dist_array):
         return np.stack([(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy], 1)
     out = cv2.undistortPoints(

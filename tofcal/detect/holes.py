@@ -158,7 +158,7 @@ def correct_centre_bias(points_px: np.ndarray, board_xy_mm: np.ndarray, radius_m
     image px (or -> normalized coordinates with intrinsics)).
     Needs N >= 4 points not all on a line (raises InputError otherwise).
     """
-    from ..geometry import distort_normalized, undistort_pixels
+    from ..geometry import project_points, undistort_pixels
 
     pts = np.asarray(points_px, float).reshape(-1, 2)
     xy = np.asarray(board_xy_mm, float).reshape(-1, 2)
@@ -174,10 +174,8 @@ def correct_centre_bias(points_px: np.ndarray, board_xy_mm: np.ndarray, radius_m
         off = conic_centre_offsets(H, xy, radius_mm)
         corr = meas - off
         H = _fit_homography(xy, corr)
-    if intrinsics is not None:
-        xyd = distort_normalized(corr, intrinsics.dist_array)
-        corr_px = np.column_stack([intrinsics.fx * xyd[:, 0] + intrinsics.cx,
-                                   intrinsics.fy * xyd[:, 1] + intrinsics.cy])
+    if intrinsics is not None:  # re-distort through the camera's lens model
+        corr_px = project_points(np.column_stack([corr, np.ones(len(corr))]), intrinsics)
     else:
         corr_px = corr
     return corr_px, pts - corr_px, H

@@ -1,8 +1,10 @@
 """Single-camera calibration: Zhang initialization, then our own Levenberg-Marquardt.
 
 The model is OpenCV's pinhole camera with ``opencv5`` (k1 k2 p1 p2 k3) or ``opencv8``
-(rational, + k4 k5 k6) distortion; poses are ``R_cam_board, t_cam_board`` (board points to
-camera frame, mm). Conventions: docs/conventions.md. Standard errors are
+(rational, + k4 k5 k6) distortion, or cv2.fisheye's equidistant ``fisheye`` (k1 k2 k3 k4,
+for wide lenses: 120 degrees and more); every model projects through the one kernel,
+tofcal.solve._kernels. Poses are ``R_cam_board, t_cam_board`` (board points to camera frame,
+mm). Conventions: docs/conventions.md. Standard errors are
 ``sigma^2 (J^T J)^-1`` with ``sigma^2 = SSR / (2N - n_params)`` (what MATLAB reports; MATLAB
 and Bouguet's toolbox quote about 3x these as "uncertainty").
 """
@@ -15,13 +17,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..camera import LENS_MODELS, CameraModel
+from ..camera import DIST_NAMES, LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..report.stats import error_stats, per_view_entry
 from ._kernels import project_board
 from .lm import block_covariance, solve_block_lm
 
-DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 MIN_POINTS_PER_VIEW = 6
 #: relative standard error of a focal length above which a warning is raised
 F_REL_STD_WARN = 0.01
@@ -90,7 +91,12 @@ class SingleResult:
 # --- intrinsics parameterization --------------------------------------------------------
 
 class _Intrinsics:
-    """Map between the free intrinsic parameters and (fx, fy, cx, cy, dist)."""
+    """Map between the free intrinsic parameters and (fx, fy, cx, cy, dist).
+
+    fix_k3 holds the highest-order radial terms: k3 of ``opencv5`` / ``opencv8``, and both
+    k3 and k4 of ``fisheye`` (leaving theta (1 + k1 theta^2 + k2 theta^4)). fix_tangential
+    holds p1, p2; ``fisheye`` has no tangential terms, so it changes nothing there.
+    """
 
     def __init__(self, camera: CameraModel, *, fix_k3: bool, fix_tangential: bool,
                  fix_aspect: bool, fix_principal_point: bool, aspect: float):
@@ -98,16 +104,21 @@ class _Intrinsics:
         self.nd = LENS_MODELS[camera.lens_model]
         self.fix_aspect = fix_aspect
         self.aspect = float(aspect)
-        full = ["fx", "fy", "cx", "cy", *DIST_NAMES[: self.nd]]
+        names = DIST_NAMES[camera.lens_model]
+        full = ["fx", "fy", "cx", "cy", *names]
         free = np.ones(len(full), bool)
         if fix_aspect:
             free[1] = False
         if fix_principal_point:
             free[2:4] = False
+        held = []
         if fix_tangential:
-            free[6:8] = False
+            held += ["p1", "p2"]
         if fix_k3:
-            free[8] = False
+            held += ["k3", "k4"] if camera.lens_model == "fisheye" else ["k3"]
+        for n in held:
+            if n in names:
+                free[4 + names.index(n)] = False
         self.full_names = full
         self.free = free
 
@@ -217,17 +228,78 @@ def zhang_intrinsics(homographies: Sequence[np.ndarray], image_size: tuple[int, 
     return K, "centre+f" if fn is not None else "guess"
 
 
+def fisheye_zhang_intrinsics(obj: Sequence[np.ndarray], img: Sequence[np.ndarray],
+                             image_size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    """Closed-form K (3, 3) for a fisheye lens: Zhang's method on equidistant-undistorted points.
+
+    A wide lens bends the board's image too much for a plane homography of the raw pixels
+    (Zhang on them can fail outright). The equidistant lens (fisheye with k = 0) with the
+    principal point at the image centre is tried for focal lengths from 0.1 to 2 image
+    widths (a log scan, then a finer one around the best): each undistorts the corners, fits
+    one homography per view and scores the pixel residual of those homographies seen through
+    it; a focal length that puts a corner beyond 90 degrees is out. Zhang's closed form on
+    the best one's homographies then gives K (method ``"zhang"``), or, failing that, that
+    focal length with the principal point at the image centre (``"centre+f"``).
+    """
+    import cv2
+
+    from ..geometry import project_points, undistort_pixels
+
+    w, h = image_size
+
+    def fit(f: float):
+        cam = CameraModel(image_size, f, f, (w - 1) / 2, (h - 1) / 2, (0.0,) * 4, "fisheye")
+        Hs, cost = [], 0.0
+        for P, p in zip(obj, img):
+            xy = undistort_pixels(p, cam)
+            if not np.all(np.isfinite(xy)):
+                return np.inf, []
+            H, _ = cv2.findHomography(P[:, :2].astype(np.float64), xy, 0)
+            if H is None or not np.all(np.isfinite(H)):
+                return np.inf, []
+            q = np.column_stack([P[:, :2], np.ones(len(P))]) @ H.T
+            if not (np.all(q[:, 2] > 0) or np.all(q[:, 2] < 0)):  # the plane through the camera
+                return np.inf, []
+            cost += float(np.sum((project_points(q, cam) - p) ** 2))
+            Hs.append(cam.K @ H)
+        return cost, Hs
+
+    scan = np.geomspace(0.1 * w, 2.0 * w, 15)
+    costs = [fit(f)[0] for f in scan]
+    k = int(np.argmin(costs))
+    if not np.isfinite(costs[k]):
+        return zhang_intrinsics(_homographies(obj, img), image_size)
+    fine = np.geomspace(scan[max(k - 1, 0)], scan[min(k + 1, len(scan) - 1)], 11)
+    fits = [fit(f) for f in fine]
+    j = int(np.argmin([c for c, _ in fits]))
+    f, Hs = fine[j], fits[j][1]
+    K, how = zhang_intrinsics(Hs, image_size)
+    if how == "zhang":
+        return K, how
+    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]]), "centre+f"
+
+
 def _pnp(P: np.ndarray, p: np.ndarray, camera: CameraModel):
     import cv2
 
-    ok, rvec, tvec = cv2.solvePnP(P.astype(np.float64), p.astype(np.float64), camera.K,
-                                  camera.dist_array, flags=cv2.SOLVEPNP_ITERATIVE)
+    P, p, dist = P.astype(np.float64), p.astype(np.float64), camera.dist_array
+    if camera.lens_model == "fisheye":
+        # cv2.solvePnP knows OpenCV's distortion only: solve on the undistorted pixels of the
+        # same K (the pinhole image), without the points beyond the model's 90 degrees
+        from ..geometry import undistort_pixels
+
+        xy = undistort_pixels(p, camera)
+        ok = np.all(np.isfinite(xy), axis=1)
+        if ok.sum() < 4:
+            raise SolveError("solvePnP failed for a view (fewer than 4 corners inside the "
+                             "fisheye model's 90 degrees)")
+        P, p, dist = P[ok], xy[ok] * [camera.fx, camera.fy] + [camera.cx, camera.cy], None
+    ok, rvec, tvec = cv2.solvePnP(P, p, camera.K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise SolveError("solvePnP failed for a view")
     rvec, tvec = rvec.ravel(), tvec.ravel()
     if tvec[2] < 0:  # planar ambiguity put the board behind the camera: flip
-        ok, rvec, tvec = cv2.solvePnP(P.astype(np.float64), p.astype(np.float64), camera.K,
-                                      camera.dist_array, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, tvec = cv2.solvePnP(P, p, camera.K, dist, flags=cv2.SOLVEPNP_IPPE)
         rvec, tvec = rvec.ravel(), tvec.ravel()
     return rvec, tvec
 
@@ -311,10 +383,15 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
         are ignored.
     image_size : (width, height) px.
     view_names : per view name (default 0000, 0001, ...); ``exclude`` names views to drop.
-    lens_model : ``opencv5`` | ``opencv8``; fix_k3 / fix_tangential / fix_aspect /
+    lens_model : ``opencv5`` | ``opencv8`` | ``fisheye``; fix_k3 / fix_tangential / fix_aspect /
         fix_principal_point hold those parameters at their initial values (0 for
-        distortion; fy/fx of ``init``, else fx = fy; the initial principal point).
-    init : a CameraModel to start from instead of Zhang's closed form.
+        distortion; fy/fx of ``init``, else fx = fy; the initial principal point). For
+        ``fisheye`` fix_k3 holds k3 and k4, and fix_tangential does nothing (no p1, p2).
+        Distortion starts at 0 after Zhang's closed form; for ``fisheye`` that is the
+        equidistant lens, already close to a wide one, and Zhang runs on the corners that
+        lens undistorts (:func:`fisheye_zhang_intrinsics`).
+    init : a CameraModel to start from instead of Zhang's closed form (its distortion is
+        used when its lens model is of the same family, OpenCV or fisheye, else zeros).
     robust : None | ``huber`` | ``soft_l1`` loss on the point error, scale
         ``robust_scale_px`` (default 3x the noise estimated from a first plain solve).
     reject_outliers : iteratively drop corner observations farther than ``outlier_k``
@@ -349,14 +426,20 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
             if np.any(np.abs(obj[i][:, 2]) > 1e-9):
                 raise InputError(f"view {names[i]}: object points are not on the z = 0 plane; "
                                  f"pass init= for non-planar targets")
-        K, how = zhang_intrinsics(_homographies([obj[i] for i in active], [img[i] for i in active]),
-                                  size)
+        if lens_model == "fisheye":
+            K, how = fisheye_zhang_intrinsics([obj[i] for i in active], [img[i] for i in active],
+                                              size)
+        else:
+            K, how = zhang_intrinsics(_homographies([obj[i] for i in active],
+                                                    [img[i] for i in active]), size)
         if how != "zhang":
             warnings.append(f"Zhang's closed form failed; initialized with the principal point "
                             f"at the image centre ({how})")
         cam0 = CameraModel.from_K(K, (0.0,) * LENS_MODELS[lens_model], size, lens_model, name)
     else:
-        d = tuple(init.dist) + (0.0,) * max(0, LENS_MODELS[lens_model] - len(init.dist))
+        same_family = (init.lens_model == "fisheye") == (lens_model == "fisheye")
+        d0 = tuple(init.dist) if same_family else ()
+        d = d0 + (0.0,) * max(0, LENS_MODELS[lens_model] - len(d0))
         cam0 = CameraModel(size, init.fx, init.fy, init.cx, init.cy,
                            d[: LENS_MODELS[lens_model]], lens_model, name)
     aspect = init.fy / init.fx if init is not None else 1.0
