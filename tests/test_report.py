@@ -242,8 +242,8 @@ def test_build_summary_comparisons_and_gates(tmp_path):
 
 
 @pytest.mark.parametrize("content, message", [
-    ('{"schema": "tofcal.results", "schema_version": 2, "kind": "single", "cameras": {}}',
-     "results schema version 2"),
+    ('{"schema": "tofcal.results", "schema_version": 3, "kind": "single", "cameras": {}}',
+     "results schema version 3"),
     ('{"schema": "tofcal.results", "schema_version": 1, "kind": "sin', "not valid JSON (truncated?)"),
     ('{"schema": "tofcal.results", "schema_version": 1, "kind": "single", "cameras": {"rgb": {"K": 1}}}',
      "missing field 'cameras.rgb.image_size'"),

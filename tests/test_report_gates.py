@@ -147,10 +147,14 @@ def _golden_candidate():
 
 
 def test_golden_file_is_what_the_fixture_makes():
-    """The committed golden must equal a fresh run: the regression gate's reference is honest."""
+    """The committed golden must equal a fresh run: the regression gate's reference is honest.
+
+    The golden stays a schema version 1 file on purpose (the fixture now writes version 2):
+    the gate tests below then check that a v1 baseline gates a v2 calibration as before."""
     golden = read_results(GOLDEN)
     fresh = json.loads(json.dumps(_golden_candidate()))
-    assert golden == fresh
+    assert (golden["schema_version"], fresh["schema_version"]) == (1, 2)
+    assert golden == {**fresh, "schema_version": 1}
 
 
 def test_cli_gate_against_golden(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """The tofcal results file (docs/results-format.md): versioned JSON, written atomically.
 
-The same schema holds a calibration (``kind`` single or stereo) and a synthetic rig's
-ground truth (``kind`` truth).
+The same schema holds a calibration (``kind`` single, stereo or rig) and a synthetic rig's
+ground truth (``kind`` truth). New files are schema version 2; version 1 files stay
+readable everywhere (:func:`rig_view` gives both the same N-camera shape).
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ import numpy as np
 from ..errors import InputError
 
 SCHEMA = "tofcal.results"
-SCHEMA_VERSION = 1
-KINDS = ("single", "stereo", "truth")
+SCHEMA_VERSION = 2
+READ_VERSIONS = (1, 2)
+KINDS = ("single", "stereo", "truth", "rig")
+CAMERA_KINDS = ("color", "tof")
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -229,19 +232,96 @@ def _check_camera_values(cam: dict[str, Any], what: str) -> None:
         raise InputError(f"{what}.lens_model': unknown lens model {lm!r}; known: {', '.join(LENS_MODELS)}")
 
 
+def _check_rotation(value: Any, what: str) -> None:
+    """InputError ``what ...`` unless ``value`` is a 3x3 rotation matrix (to 1e-6)."""
+    _check_numbers(value, (3, 3), what)
+    R = np.asarray(value, float)
+    if not np.all(np.isfinite(R)):
+        raise InputError(f"{what} must be finite numbers (NaN or inf found)")
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise InputError(f"{what} is not a rotation matrix (R^T R != I or det(R) != 1)")
+
+
+def _check_extrinsics(ext: Any, source: str, field: str, reference: str | None) -> None:
+    """InputError unless ``ext`` (the value of ``field``) holds ``R`` (3x3 rotation) and
+    ``t_mm`` (3,) and, when it names its frame (``to``), names ``reference``."""
+    what = f"{source}: field '{field}"
+    if not isinstance(ext, dict):
+        raise InputError(f"{what}' must be an object")
+    for k in ("R", "t_mm"):
+        if k not in ext:
+            raise InputError(f"{source}: missing field '{field}.{k}'")
+    _check_rotation(ext["R"], f"{what}.R'")
+    _check_numbers(ext["t_mm"], (3,), f"{what}.t_mm'")
+    if not np.all(np.isfinite(np.asarray(ext["t_mm"], float))):
+        raise InputError(f"{what}.t_mm' must be finite numbers (NaN or inf found)")
+    to = ext.get("to")
+    if reference is not None and to is not None and to != reference:
+        raise InputError(f"{what}.to' must name the reference camera {reference!r}, got {to!r}")
+
+
+def _check_rig(d: dict[str, Any], source: str) -> None:
+    """The v2 N-camera fields: ``rig`` (reference, camera order) and per-camera ``kind`` and
+    ``extrinsics`` (required for kind rig, checked when present otherwise)."""
+    cams = d["cameras"]
+    is_rig = d["kind"] == "rig"
+    rig = d.get("rig")
+    reference = None
+    if rig is None and is_rig:
+        raise InputError(f"{source}: missing field 'rig'")
+    if rig is not None:
+        if not isinstance(rig, dict):
+            raise InputError(f"{source}: field 'rig' must be an object")
+        if "reference" not in rig:
+            raise InputError(f"{source}: missing field 'rig.reference'")
+        reference = rig["reference"]
+        if reference not in cams:
+            raise InputError(f"{source}: field 'rig.reference' must name a camera "
+                             f"({', '.join(cams)}), got {reference!r}")
+        order = rig.get("cameras")
+        if order is not None:
+            if not isinstance(order, list) or sorted(map(str, order)) != sorted(cams) \
+                    or len(set(order)) != len(order):
+                raise InputError(f"{source}: field 'rig.cameras' must list each camera once "
+                                 f"({', '.join(cams)}), got {order!r}")
+    for name, cam in cams.items():
+        what = f"{source}: field 'cameras.{name}"
+        if "kind" not in cam and is_rig:
+            raise InputError(f"{source}: missing field 'cameras.{name}.kind'")
+        if "kind" in cam and cam["kind"] not in CAMERA_KINDS:
+            raise InputError(f"{what}.kind' must be one of {', '.join(CAMERA_KINDS)}, got {cam['kind']!r}")
+        if "extrinsics" in cam:
+            _check_extrinsics(cam["extrinsics"], source, f"cameras.{name}.extrinsics", reference)
+            ext = cam["extrinsics"]
+            if name == reference and (np.abs(np.asarray(ext["R"], float) - np.eye(3)).max() > 1e-9
+                                      or np.abs(np.asarray(ext["t_mm"], float)).max() > 1e-9):
+                raise InputError(f"{what}.extrinsics' of the reference camera must be the identity "
+                                 f"(R = I, t_mm = 0)")
+        elif is_rig and name != reference:
+            raise InputError(f"{source}: missing field 'cameras.{name}.extrinsics'")
+
+
 def validate(d: Any, source: str = "results") -> dict[str, Any]:
-    """Check a results dict against schema version 1; InputError names what is wrong."""
+    """Check a results dict against schema version 1 or 2; InputError names what is wrong.
+
+    Kind ``rig`` (version 2 only) needs ``rig.reference`` naming a camera, a ``kind``
+    (color | tof) on every camera and ``extrinsics`` (R 3x3, t_mm (3,)) on every camera but
+    the reference. Kind ``stereo`` keeps the version 1 checks in both versions; the v2
+    fields are checked wherever they are present.
+    """
     if not isinstance(d, dict):
         raise InputError(f"{source}: not a tofcal results file (top level is not an object)")
     if d.get("schema") != SCHEMA:
         raise InputError(f"{source}: not a tofcal results file (schema is {d.get('schema')!r}, "
                          f"expected {SCHEMA!r})")
     v = d.get("schema_version")
-    if v != SCHEMA_VERSION:
-        raise InputError(f"{source}: results schema version {v!r}; this tofcal reads version "
-                         f"{SCHEMA_VERSION}")
+    if type(v) is not int or v not in READ_VERSIONS:
+        raise InputError(f"{source}: results schema version {v!r}; this tofcal reads versions "
+                         f"{' and '.join(map(str, READ_VERSIONS))}")
     if d.get("kind") not in KINDS:
         raise InputError(f"{source}: field 'kind' must be one of {', '.join(KINDS)}, got {d.get('kind')!r}")
+    if d["kind"] == "rig" and v < 2:
+        raise InputError(f"{source}: field 'kind' is 'rig', which needs schema_version 2, got {v}")
     cams = d.get("cameras")
     if not isinstance(cams, dict) or not cams:
         raise InputError(f"{source}: missing field 'cameras'")
@@ -266,6 +346,8 @@ def validate(d: Any, source: str = "results") -> dict[str, Any]:
             if k not in ext:
                 raise InputError(f"{source}: missing field 'extrinsics.tof_to_rgb.{k}'")
             _check_numbers(ext[k], shape, f"{source}: field 'extrinsics.tof_to_rgb.{k}'")
+    if v >= 2:
+        _check_rig(d, source)
     return d
 
 

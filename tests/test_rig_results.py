@@ -1,0 +1,183 @@
+"""Results schema v2 for a rig of N named cameras: validation, rig_view, exports, report, gates."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from tofcal.errors import InputError
+from tofcal.formats.results import new_results, validate
+from tofcal.geometry import R_from_rvec, rvec_from_R
+
+
+def _camera(kind: str, size, fx, cx, cy, dist, *, lens_model="opencv5", rms=0.2, std=True):
+    cam = {"kind": kind, "image_size": list(size), "lens_model": lens_model,
+           "K": [[fx, 0.0, cx], [0.0, fx * 1.002, cy], [0.0, 0.0, 1.0]], "dist": list(dist),
+           "rms_px": rms, "mean_px": rms * 0.85, "sigma_px": rms,
+           "per_view": [{"view": "0000", "rms_px": rms, "mean_px": rms * 0.85, "n_points": 54},
+                        {"view": "0001", "rms_px": rms * 1.1, "mean_px": rms * 0.9, "n_points": 54}]}
+    if std:
+        cam["std"] = {"fx": 0.3, "fy": 0.31, "cx": 0.2, "cy": 0.21, "dist": [1e-3] * len(dist)}
+    return cam
+
+
+def _extrinsics(rvec, t_mm, *, to="left"):
+    R = R_from_rvec(rvec)
+    return {"to": to, "R": R.tolist(), "t_mm": list(t_mm), "rvec": rvec_from_R(R).tolist(),
+            "std_rvec_deg": [0.01, 0.02, 0.015], "std_t_mm": [0.1, 0.12, 0.3], "std_rotation_deg": 0.02}
+
+
+def rig_results(*, fisheye: bool = False) -> dict:
+    """A kind "rig" v2 file as SCHEMA-V2.md describes it: left (reference, colour), right
+    (colour, fisheye when asked) and tof (ToF with a depth model)."""
+    d = new_results("rig")
+    d["board"] = {"spec": "checkerboard:9x6:40", "kind": "checkerboard", "cols": 9, "rows": 6,
+                  "pitch_mm": 40.0}
+    d["rig"] = {"reference": "left", "cameras": ["left", "right", "tof"]}
+    right_dist = [0.02, -0.01, 0.003, -0.001] if fisheye else [-0.12, 0.04, 0.0005, -0.0002, 0.01]
+    d["cameras"] = {
+        "left": {**_camera("color", (1280, 960), 1000.5, 640.25, 480.125, [-0.1, 0.05, 0.001, -0.0005, 0.01]),
+                 "extrinsics": {**_extrinsics([0, 0, 0], [0, 0, 0]), "std_rvec_deg": [0, 0, 0],
+                                "std_t_mm": [0, 0, 0], "std_rotation_deg": 0.0}},
+        "right": {**_camera("color", (1280, 960), 990.0, 630.5, 470.5, right_dist,
+                            lens_model="fisheye" if fisheye else "opencv5", rms=0.25),
+                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [-120.0, 1.5, 2.0])},
+        "tof": {**_camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
+                "extrinsics": _extrinsics([-0.02, 0.01, 0.03], [-40.0, -20.0, 5.0]),
+                "depth_model": {"kind": "scale_offset", "scale": 1.002, "offset_mm": -3.5,
+                                "std": {"scale": 4e-4, "offset_mm": 0.8},
+                                "valid_range_mm": [400.0, 2000.0], "estimated": True},
+                "depth_kind": "z"},
+    }
+    d["views"] = [{"view": f"000{i}", "R_left_board": np.eye(3).tolist(),
+                   "t_left_board_mm": [-160.0 + 10 * i, -100.0, 900.0 + 50 * i],
+                   "cameras": ["left", "right", "tof"],
+                   "sigma": {"left_px": 0.2, "right_px": 0.25, "tof_px": 0.1, "tof.depth_mm": 1.5}}
+                  for i in range(2)]
+    d["depth_residuals"] = {"tof": [{"view": "0000", "distance_mm": [900.0, 950.0, 1000.0],
+                                     "residual_mm": [0.5, -0.4, 1.1]},
+                                    {"view": "0001", "distance_mm": [960.0, 990.0],
+                                     "residual_mm": [-0.9, 0.3]}]}
+    d["rig_stats"] = {"rms_px": 0.2, "mean_px": 0.17, "depth_residual_mm": {"tof": 0.8}}
+    return d
+
+
+def stereo_v1() -> dict:
+    """A v1 stereo file (cameras rgb and tof, extrinsics.tof_to_rgb, top-level depth model)."""
+    d = new_results("stereo")
+    d["schema_version"] = 1
+    d["cameras"] = {
+        "rgb": _camera("color", (640, 480), 600.5, 320.25, 240.125, [-0.1, 0.05, 0.001, -0.0005, 0.01]),
+        "tof": _camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
+    }
+    for cam in d["cameras"].values():
+        del cam["kind"]
+    R = R_from_rvec([0.01, -0.02, 0.005])
+    d["extrinsics"] = {"tof_to_rgb": {"R": R.tolist(), "t_mm": [-25.0, 1.5, 0.3],
+                                      "rvec": rvec_from_R(R).tolist(),
+                                      "std": {"rvec": [1e-4, 2e-4, 3e-4], "t_mm": [0.1, 0.1, 0.2]}}}
+    d["depth_model"] = {"kind": "scale_offset", "scale": 1.001, "offset_mm": 2.0,
+                        "std": {"scale": 5e-4, "offset_mm": 1.0}, "valid_range_mm": [300.0, 1500.0],
+                        "estimated": True}
+    d["depth_kind"] = "z"
+    d["stereo"] = {"rms_px": 0.19, "mean_px": 0.15, "depth_residual_mm": 1.1}
+    d["views"] = [{"view": "0000", "R_rgb_board": np.eye(3).tolist(), "t_rgb_board_mm": [0.0, 0.0, 800.0]}]
+    d["depth_residuals"] = [{"view": "0000", "distance_mm": [800.0, 820.0], "residual_mm": [0.4, -0.6]}]
+    return d
+
+
+# --------------------------------------------------------------------------------------
+# validate
+
+def test_validate_accepts_rig_v2_and_v1_stereo():
+    assert validate(rig_results())["kind"] == "rig"
+    assert validate(stereo_v1())["schema_version"] == 1
+    v2 = stereo_v1()
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    v2["cameras"]["rgb"]["kind"] = "color"
+    v2["cameras"]["tof"]["kind"] = "tof"
+    v2["cameras"]["tof"]["extrinsics"] = {"to": "rgb", **{k: v2["extrinsics"]["tof_to_rgb"][k]
+                                                          for k in ("R", "t_mm", "rvec")}}
+    assert validate(v2)["schema_version"] == 2
+    assert new_results("single")["schema_version"] == 2
+
+
+def _set(d, path, value):
+    *head, last = path
+    for k in head:
+        d = d[k]
+    if value is _DELETE:
+        del d[last]
+    else:
+        d[last] = value
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize("path, value, message", [
+    (("schema_version",), 3, "results schema version 3; this tofcal reads versions 1 and 2"),
+    (("schema_version",), 1, "field 'kind' is 'rig', which needs schema_version 2"),
+    (("rig",), _DELETE, "missing field 'rig'"),
+    (("rig",), "left", "field 'rig' must be an object"),
+    (("rig", "reference"), _DELETE, "missing field 'rig.reference'"),
+    (("rig", "reference"), "middle", "field 'rig.reference' must name a camera (left, right, tof), got 'middle'"),
+    (("rig", "cameras"), ["left", "tof"], "field 'rig.cameras' must list each camera once"),
+    (("rig", "cameras"), ["left", "left", "tof"], "field 'rig.cameras' must list each camera once"),
+    (("cameras", "right", "kind"), _DELETE, "missing field 'cameras.right.kind'"),
+    (("cameras", "tof", "kind"), "lidar", "field 'cameras.tof.kind' must be one of color, tof, got 'lidar'"),
+    (("cameras", "right", "extrinsics"), _DELETE, "missing field 'cameras.right.extrinsics'"),
+    (("cameras", "tof", "extrinsics"), [1, 2, 3], "field 'cameras.tof.extrinsics' must be an object"),
+    (("cameras", "tof", "extrinsics", "R"), _DELETE, "missing field 'cameras.tof.extrinsics.R'"),
+    (("cameras", "tof", "extrinsics", "t_mm"), _DELETE, "missing field 'cameras.tof.extrinsics.t_mm'"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0]],
+     "field 'cameras.tof.extrinsics.R' must be 3x3, got shape (2, 3)"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0], [0, 0, 2]],
+     "field 'cameras.tof.extrinsics.R' is not a rotation matrix"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0], [0, 0, -1]],
+     "field 'cameras.tof.extrinsics.R' is not a rotation matrix"),
+    (("cameras", "right", "extrinsics", "t_mm"), [1.0, 2.0],
+     "field 'cameras.right.extrinsics.t_mm' must be 3 numbers, got shape (2,)"),
+    (("cameras", "right", "extrinsics", "t_mm"), [1.0, float("nan"), 2.0],
+     "field 'cameras.right.extrinsics.t_mm' must be finite numbers"),
+    (("cameras", "right", "extrinsics", "to"), "tof",
+     "field 'cameras.right.extrinsics.to' must name the reference camera 'left', got 'tof'"),
+    (("cameras", "left", "extrinsics", "t_mm"), [1.0, 0.0, 0.0],
+     "field 'cameras.left.extrinsics' of the reference camera must be the identity"),
+])
+def test_validate_rig_bad_field_one_line(path, value, message):
+    d = rig_results()
+    _set(d, path, value)
+    with pytest.raises(InputError) as e:
+        validate(d, "calib.json")
+    text = str(e.value)
+    assert text.startswith("calib.json: ") and message in text and "\n" not in text, text
+
+
+def test_validate_reference_needs_no_extrinsics():
+    d = rig_results()
+    del d["cameras"]["left"]["extrinsics"]
+    validate(d)
+    del d["rig"]["cameras"]
+    validate(d)
+
+
+def test_validate_v2_stereo_keeps_v1_checks():
+    d = stereo_v1()
+    d["schema_version"] = 2
+    del d["extrinsics"]["tof_to_rgb"]["t_mm"]
+    with pytest.raises(InputError, match=r"missing field 'extrinsics\.tof_to_rgb\.t_mm'"):
+        validate(d)
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["cameras"]["tof"]["kind"] = "depth"
+    with pytest.raises(InputError, match=r"'cameras\.tof\.kind' must be one of color, tof"):
+        validate(d)
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["rig"] = {"reference": "left"}
+    with pytest.raises(InputError, match=r"'rig\.reference' must name a camera \(rgb, tof\)"):
+        validate(d)
