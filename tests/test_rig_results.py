@@ -181,3 +181,82 @@ def test_validate_v2_stereo_keeps_v1_checks():
     d["rig"] = {"reference": "left"}
     with pytest.raises(InputError, match=r"'rig\.reference' must name a camera \(rgb, tof\)"):
         validate(d)
+
+
+# --------------------------------------------------------------------------------------
+# rig_view and the depth residuals per ToF camera
+
+def test_rig_view_of_v2_rig_keeps_order_and_fills_nothing_it_has():
+    from tofcal.formats.results import depth_residuals_by_camera, is_rig, rig_view, tof_cameras
+
+    d = rig_results()
+    d["rig"]["cameras"] = ["left", "tof", "right"]  # the camera order is rig.cameras, not the dict's
+    v = rig_view(d)
+    assert v["reference"] == "left" and list(v["cameras"]) == ["left", "tof", "right"]
+    assert {n: c["kind"] for n, c in v["cameras"].items()} == {"left": "color", "tof": "tof", "right": "color"}
+    assert v["cameras"]["right"]["extrinsics"] == d["cameras"]["right"]["extrinsics"]
+    assert v["cameras"]["tof"]["depth_model"]["offset_mm"] == -3.5 and v["cameras"]["tof"]["depth_kind"] == "z"
+    assert "depth_model" not in v["cameras"]["right"]
+    assert is_rig(d) and tof_cameras(d) == ["tof"]
+    assert list(depth_residuals_by_camera(d)) == ["tof"] and len(depth_residuals_by_camera(d)["tof"]) == 2
+    # the reference without stored extrinsics gets the identity
+    del d["cameras"]["left"]["extrinsics"]
+    ext = rig_view(d)["cameras"]["left"]["extrinsics"]
+    np.testing.assert_array_equal(ext["R"], np.eye(3))
+    assert ext["to"] == "left" and ext["t_mm"] == [0.0, 0.0, 0.0]
+    assert "extrinsics" not in d["cameras"]["left"]  # the file itself is untouched
+
+
+def test_rig_view_of_v1_stereo():
+    from tofcal.formats.results import depth_residuals_by_camera, is_rig, rig_view
+
+    d = stereo_v1()
+    v = rig_view(d)
+    assert v["reference"] == "rgb" and list(v["cameras"]) == ["rgb", "tof"]
+    rgb, tof = v["cameras"]["rgb"], v["cameras"]["tof"]
+    assert (rgb["kind"], tof["kind"]) == ("color", "tof")
+    np.testing.assert_array_equal(rgb["extrinsics"]["R"], np.eye(3))
+    pair = d["extrinsics"]["tof_to_rgb"]
+    assert tof["extrinsics"]["to"] == "rgb"
+    np.testing.assert_array_equal(tof["extrinsics"]["R"], pair["R"])
+    assert tof["extrinsics"]["t_mm"] == pair["t_mm"]
+    np.testing.assert_allclose(tof["extrinsics"]["std_rvec_deg"], np.degrees([1e-4, 2e-4, 3e-4]))
+    assert tof["extrinsics"]["std_t_mm"] == [0.1, 0.1, 0.2]
+    assert tof["depth_model"] is d["depth_model"] and tof["depth_kind"] == "z"
+    assert "depth_model" not in rgb
+    assert not is_rig(d)
+    assert depth_residuals_by_camera(d) == {"tof": d["depth_residuals"]}
+    assert "kind" not in d["cameras"]["tof"]  # the file itself is untouched
+
+
+def test_rig_view_of_v1_single_and_of_a_pair_without_extrinsics():
+    from tofcal.formats.results import depth_residuals_by_camera, rig_view
+
+    d = stereo_v1()
+    d["kind"] = "single"
+    del d["cameras"]["rgb"], d["extrinsics"], d["depth_model"], d["depth_kind"], d["depth_residuals"]
+    v = rig_view(d)
+    assert v["reference"] == "tof" and v["cameras"]["tof"]["kind"] == "tof"
+    assert v["cameras"]["tof"]["extrinsics"]["to"] == "tof"
+    assert depth_residuals_by_camera(d) == {}
+    d = stereo_v1()
+    d["kind"] = "single"
+    del d["extrinsics"]
+    v = rig_view(d)
+    assert "extrinsics" in v["cameras"]["rgb"] and "extrinsics" not in v["cameras"]["tof"]
+
+
+def test_rig_view_of_v2_stereo_prefers_the_per_camera_fields():
+    from tofcal.formats.results import rig_view
+
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    R = R_from_rvec([0.0, 0.0, 0.01])
+    d["cameras"]["tof"]["extrinsics"] = {"to": "rgb", "R": R.tolist(), "t_mm": [-25.0, 1.5, 0.3],
+                                         "rvec": [0.0, 0.0, 0.01], "std_rvec_deg": [0.1, 0.1, 0.1],
+                                         "std_t_mm": [0.2, 0.2, 0.2], "std_rotation_deg": 0.1}
+    d["cameras"]["tof"]["depth_model"] = {"kind": "scale_offset", "scale": 1.0, "offset_mm": 7.0}
+    validate(d)
+    tof = rig_view(d)["cameras"]["tof"]
+    assert tof["extrinsics"]["std_rotation_deg"] == 0.1 and tof["depth_model"]["offset_mm"] == 7.0

@@ -362,3 +362,106 @@ def read_results(path: str | os.PathLike) -> dict[str, Any]:
 def write_results(path: str | os.PathLike, d: dict[str, Any], *, force: bool = True) -> Path:
     validate(d, str(path))
     return write_json_atomic(path, d, force=force)
+
+
+# --------------------------------------------------------------------------------------
+# One N-camera view of every layout (v1 single / stereo / truth, v2 stereo / rig / truth)
+
+def is_rig(d: dict[str, Any]) -> bool:
+    """True for an N-camera file read through :func:`rig_view` only: kind ``rig``, or a v2
+    ``truth`` of an N-camera synthetic rig (a ``rig`` block and no v1 ``extrinsics.tof_to_rgb``).
+    Single and stereo files (v1 or v2) keep their v1 layout and are False."""
+    if d.get("kind") == "rig":
+        return True
+    return (d.get("kind") == "truth" and isinstance(d.get("rig"), dict)
+            and not (d.get("extrinsics") or {}).get("tof_to_rgb"))
+
+
+def _camera_kind(name: str) -> str:
+    """The kind of a v1 camera, which the v1 layout gives by name only: ``tof`` or ``rgb``."""
+    return "tof" if name == "tof" else "color"
+
+
+def _identity_extrinsics(reference: str) -> dict[str, Any]:
+    return {"to": reference, "R": np.eye(3).tolist(), "t_mm": [0.0, 0.0, 0.0], "rvec": [0.0, 0.0, 0.0]}
+
+
+def _v2_extrinsics(ext: dict[str, Any], reference: str) -> dict[str, Any]:
+    """``ext`` (v2 per-camera extrinsics or the v1 ``extrinsics.tof_to_rgb``) in the v2 form:
+    to, R, t_mm, rvec and, when known, std_rvec_deg, std_t_mm, std_rotation_deg."""
+    from ..geometry import R_from_rvec, rvec_from_R
+
+    out = {k: v for k, v in ext.items() if k != "std"}
+    out.setdefault("to", reference)
+    if "R" not in out:
+        out["R"] = R_from_rvec(out["rvec"]).tolist()
+    if "rvec" not in out:
+        out["rvec"] = rvec_from_R(np.asarray(out["R"], float)).tolist()
+    std = ext.get("std") or {}  # v1: {"rvec": rad, "t_mm": mm}
+    if "rvec" in std and "std_rvec_deg" not in out:
+        out["std_rvec_deg"] = np.degrees(np.asarray(std["rvec"], float)).tolist()
+    if "t_mm" in std and "std_t_mm" not in out:
+        out["std_t_mm"] = list(std["t_mm"])
+    return out
+
+
+def rig_view(d: dict[str, Any]) -> dict[str, Any]:
+    """A results dict of any version and kind as N named cameras (docs/results-format.md).
+
+    Returns ``{"reference": name, "cameras": {name: block}}`` in the file's camera order
+    (``rig.cameras``, else the order of ``cameras``). Each block is the file's camera block
+    with ``kind`` (color | tof) and ``extrinsics`` {to, R, t_mm, rvec, [std_rvec_deg,
+    std_t_mm, std_rotation_deg]} (X_reference = R X_camera + t, mm) filled in, and for a
+    ToF camera ``depth_model`` and ``depth_kind`` when the file has them.
+
+    v1 (and v2 stereo files without the v2 fields): the reference is ``rgb`` (else the only
+    camera), the ``tof`` camera's extrinsics are ``extrinsics.tof_to_rgb`` (its std in
+    radians becomes ``std_rvec_deg``) and its depth model the top-level ``depth_model`` /
+    ``depth_kind``. A camera whose pose the file does not hold (two cameras without a pair)
+    has no ``extrinsics``. The blocks are new dicts; the values inside are shared with ``d``.
+    """
+    cams = d.get("cameras") or {}
+    rig = d.get("rig") if isinstance(d.get("rig"), dict) else {}
+    listed = [n for n in (rig.get("cameras") or []) if n in cams]
+    order = listed + [n for n in cams if n not in listed]
+    reference = rig.get("reference")
+    if reference not in cams:
+        reference = "rgb" if "rgb" in cams else (order[0] if order else None)
+    pair = (d.get("extrinsics") or {}).get("tof_to_rgb") if isinstance(d.get("extrinsics"), dict) else None
+    out: dict[str, dict[str, Any]] = {}
+    for name in order:
+        cam = dict(cams[name])
+        cam.setdefault("kind", _camera_kind(name))
+        if isinstance(cam.get("extrinsics"), dict):
+            cam["extrinsics"] = _v2_extrinsics(cam["extrinsics"], reference)
+        elif name == reference:
+            cam["extrinsics"] = _identity_extrinsics(reference)
+        elif name == "tof" and reference == "rgb" and isinstance(pair, dict) and "R" in pair:
+            cam["extrinsics"] = _v2_extrinsics(pair, "rgb")
+        else:
+            cam.pop("extrinsics", None)
+        if cam["kind"] == "tof":
+            if "depth_model" not in cam and isinstance(d.get("depth_model"), dict):
+                cam["depth_model"] = d["depth_model"]
+            if "depth_kind" not in cam and d.get("depth_kind") is not None:
+                cam["depth_kind"] = d["depth_kind"]
+        out[name] = cam
+    return {"reference": reference, "cameras": out}
+
+
+def tof_cameras(d: dict[str, Any]) -> list[str]:
+    """Names of the ToF cameras of ``d`` (any layout), in camera order."""
+    return [n for n, c in rig_view(d)["cameras"].items() if c["kind"] == "tof"]
+
+
+def depth_residuals_by_camera(d: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The ``depth_residuals`` entries per ToF camera: {camera: [{"view", "distance_mm",
+    "residual_mm"}, ...]}, from the v2 rig layout (a dict by camera) or the v1 layout (one
+    list, the ToF camera's: ``tof``, else the file's only ToF camera). Absent: {}."""
+    dr = d.get("depth_residuals")
+    if isinstance(dr, dict):
+        return {str(k): list(v or []) for k, v in dr.items()}
+    if isinstance(dr, list) and dr:
+        tofs = tof_cameras(d)
+        return {"tof" if "tof" in tofs or not tofs else tofs[0]: list(dr)}
+    return {}
