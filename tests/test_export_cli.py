@@ -49,7 +49,7 @@ def test_unknown_format_and_camera_are_usage_errors(tmp_path, run_cli):
     code, _, err = run_cli("export", calib, "--format", "colmap", "-o", tmp_path / "x")
     assert code == 2 and "unknown format 'colmap'" in err and ", ".join(FORMATS) in err
     code, _, err = run_cli("export", calib, "--format", "json", "-o", tmp_path / "x", "--camera", "left")
-    assert code == 2 and "rgb, tof, both" in err
+    assert code == 2 and "unknown camera 'left'; known: tof, rgb, both, all" in err
     assert not (tmp_path / "x").exists()
 
 

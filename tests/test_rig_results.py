@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,257 @@ def test_rig_view_of_v2_stereo_prefers_the_per_camera_fields():
     validate(d)
     tof = rig_view(d)["cameras"]["tof"]
     assert tof["extrinsics"]["std_rotation_deg"] == 0.1 and tof["depth_model"]["offset_mm"] == 7.0
+
+
+# --------------------------------------------------------------------------------------
+# exports of N cameras
+
+@pytest.fixture
+def fisheye_known(monkeypatch):
+    """The lens model ``fisheye`` (k1..k4) known to tofcal.camera: a no-op once the camera
+    module lists it; until then it is added for the test (the model's projection is not used)."""
+    from tofcal import camera
+
+    if "fisheye" not in camera.LENS_MODELS:
+        monkeypatch.setitem(camera.LENS_MODELS, "fisheye", 4)
+
+
+def _radtan_ok(d: dict) -> dict:
+    """k3 = 0 on the opencv5 cameras (Kalibr's radtan has no k3)."""
+    for cam in d["cameras"].values():
+        if cam["lens_model"] == "opencv5":
+            cam["dist"][4] = 0.0
+    return d
+
+
+def _T_ref(d: dict, name: str) -> np.ndarray:
+    """4x4 X_ref = T X_cam (mm) from the file's extrinsics."""
+    T = np.eye(4)
+    if "extrinsics" in d["cameras"][name]:
+        ext = d["cameras"][name]["extrinsics"]
+        T[:3, :3], T[:3, 3] = ext["R"], ext["t_mm"]
+    return T
+
+
+def _same_rig(back: dict, d: dict, *, tol: float, rtol: float = 0.0) -> None:
+    assert back["kind"] == "rig" and back["rig"]["reference"] == d["rig"]["reference"]
+    assert list(back["cameras"]) == d["rig"]["cameras"]
+    for n, cam in d["cameras"].items():
+        b = back["cameras"][n]
+        assert (b["kind"], b["lens_model"], b["image_size"]) == (cam["kind"], cam["lens_model"], cam["image_size"])
+        np.testing.assert_allclose(b["K"], cam["K"], rtol=rtol, atol=tol)
+        np.testing.assert_allclose(b["dist"], cam["dist"], rtol=rtol, atol=tol)
+        np.testing.assert_allclose(_T_ref(back, n), _T_ref(d, n), rtol=rtol, atol=tol)
+
+
+@pytest.mark.parametrize("fisheye", [False, True])
+def test_kalibr_camchain_of_every_camera(tmp_path, fisheye, fisheye_known):
+    import yaml
+
+    from tofcal.formats import export, load_any
+
+    d = _radtan_ok(rig_results(fisheye=fisheye))
+    validate(d)
+    (p,) = export(d, "kalibr", tmp_path / "camchain.yaml")
+    y = yaml.safe_load(p.read_text())
+    assert sorted(y) == ["cam0", "cam1", "cam2"]
+    assert [y[f"cam{i}"]["rostopic"] for i in range(3)] == ["/left/image_raw", "/right/image_raw", "/tof/image_raw"]
+    assert "T_cn_cnm1" not in y["cam0"]
+    assert y["cam1"]["distortion_model"] == ("equidistant" if fisheye else "radtan")
+    assert y["cam1"]["distortion_coeffs"] == d["cameras"]["right"]["dist"][:4]
+    assert y["cam2"]["intrinsics"] == [210.0, 210.0 * 1.002, 161.5, 119.5] and y["cam2"]["resolution"] == [320, 240]
+    assert y["cam0"]["cam_overlaps"] == [1, 2]
+    # the chain composes back to every camera's extrinsics (metres in the file)
+    T_n_0 = np.eye(4)
+    for i, name in enumerate(["left", "right", "tof"]):
+        if i:
+            T = np.asarray(y[f"cam{i}"]["T_cn_cnm1"], float)
+            T[:3, 3] *= 1000.0
+            T_n_0 = T @ T_n_0
+        np.testing.assert_allclose(np.linalg.inv(T_n_0), _T_ref(d, name), atol=1e-9)
+    back = load_any(p)
+    assert back["source_format"] == "kalibr"
+    _same_rig(back, d, tol=1e-9)
+
+
+def test_kalibr_stereo_export_unchanged_by_rig_code(tmp_path):
+    """A v1 and a v2 stereo file give the same camchain (cam0 = ToF, cam1 = RGB) as before."""
+    from tofcal.formats import export
+
+    d = stereo_v1()
+    d["cameras"]["rgb"]["dist"][4] = 0.0
+    (a,) = export(d, "kalibr", tmp_path / "a.yaml")
+    v2 = copy.deepcopy(d)
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    (b,) = export(v2, "kalibr", tmp_path / "b.yaml")
+    assert a.read_text() == b.read_text()
+    assert a.read_text().startswith("cam0:\n  cam_overlaps: [1]\n") and "/tof/image_raw" in a.read_text().split("cam1")[0]
+
+
+def test_mrcal_model_per_camera_read_by_mrcal(tmp_path):
+    import mrcal
+
+    from tofcal.formats import export, load_any
+    from tofcal.formats.mrcal_io import read_rig
+    from tofcal.geometry import invert
+
+    d = rig_results()
+    paths = export(d, "mrcal", tmp_path / "rig.cameramodel")
+    assert [p.name for p in paths] == ["rig_left.cameramodel", "rig_right.cameramodel", "rig_tof.cameramodel"]
+    X_ref = np.array([[100.0, -50.0, 1200.0], [-300.0, 80.0, 900.0]])
+    for p, name in zip(paths, ["left", "right", "tof"]):
+        m = mrcal.cameramodel(str(p))
+        assert m.intrinsics()[0] == "LENSMODEL_OPENCV5" and tuple(m.imagersize()) == tuple(d["cameras"][name]["image_size"])
+        # mrcal's rt_cam_ref maps reference points into the camera, in metres
+        T = _T_ref(d, name)
+        R_cam_ref, t_cam_ref = invert(T[:3, :3], T[:3, 3])
+        got = mrcal.transform_point_rt(m.rt_cam_ref(), X_ref / 1000.0) * 1000.0
+        np.testing.assert_allclose(got, X_ref @ R_cam_ref.T + t_cam_ref, atol=1e-6)
+        back = load_any(p)
+        assert list(back["cameras"]) == [name] and back["cameras"][name]["kind"] == d["cameras"][name]["kind"]
+    _same_rig(read_rig(paths), d, tol=1e-8, rtol=1e-9)
+
+
+def test_mrcal_refuses_a_fisheye_camera_in_one_line(tmp_path, fisheye_known):
+    from tofcal.formats import export
+
+    d = rig_results(fisheye=True)
+    with pytest.raises(InputError) as e:
+        export(d, "mrcal", tmp_path / "rig.cameramodel")
+    assert "camera 'right'" in str(e.value) and "Kannala-Brandt" in str(e.value) and "\n" not in str(e.value)
+    assert not list(tmp_path.iterdir())
+    (p,) = export(d, "mrcal", tmp_path / "tof.cameramodel", camera="tof")  # the others still export
+    assert p.exists()
+
+
+def test_opencv_files_per_camera_and_per_pair(tmp_path):
+    import cv2
+
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    paths = export(d, "opencv", tmp_path / "o.yaml")
+    assert [p.name for p in paths] == ["o_left.yaml", "o_right.yaml", "o_tof.yaml", "o_left_right.yaml",
+                                       "o_left_tof.yaml"]
+    X_left = np.array([[100.0, -50.0, 1200.0]])
+    for other in ("right", "tof"):
+        fs = cv2.FileStorage(str(tmp_path / f"o_left_{other}.yaml"), cv2.FILE_STORAGE_READ)
+        R, T = fs.getNode("R").mat(), fs.getNode("T").mat().ravel()
+        assert (fs.getNode("camera_1_name").string(), fs.getNode("camera_2_name").string()) == ("left", other)
+        fs.release()
+        # stereoCalibrate's convention: X_2 = R X_1 + T, camera 1 = the reference
+        Tr = _T_ref(d, other)
+        X_other = (X_left - Tr[:3, 3]) @ Tr[:3, :3]
+        np.testing.assert_allclose(X_left @ R.T + T, X_other, atol=1e-9)
+        back = load_any(tmp_path / f"o_left_{other}.yaml")
+        assert back["kind"] == "rig" and list(back["cameras"]) == ["left", other]
+        sub = {**d, "rig": {"reference": "left", "cameras": ["left", other]},
+               "cameras": {n: d["cameras"][n] for n in ("left", other)}}
+        _same_rig(back, sub, tol=1e-12)
+    for name in ("left", "right", "tof"):
+        back = load_any(tmp_path / f"o_{name}.yaml")
+        cam = back["cameras"][name]
+        assert cam["kind"] == d["cameras"][name]["kind"] and cam["K"] == d["cameras"][name]["K"]
+        assert cam["dist"] == d["cameras"][name]["dist"] and cam["rms_px"] == d["cameras"][name]["rms_px"]
+    (one,) = export(d, "opencv", tmp_path / "solo.yaml", camera="right")
+    assert load_any(one)["cameras"]["right"]["K"] == d["cameras"]["right"]["K"]
+
+
+def test_opencv_and_ros_fisheye_camera(tmp_path, fisheye_known):
+    import yaml
+
+    from tofcal.formats import export, load_any
+
+    d = rig_results(fisheye=True)
+    export(d, "opencv", tmp_path / "o.yaml")
+    back = load_any(tmp_path / "o_right.yaml")["cameras"]["right"]
+    assert back["lens_model"] == "fisheye" and back["dist"] == d["cameras"]["right"]["dist"]
+    pair = load_any(tmp_path / "o_left_right.yaml")["cameras"]["right"]
+    assert pair["lens_model"] == "fisheye" and pair["dist"] == d["cameras"]["right"]["dist"]
+    paths = export(d, "ros", tmp_path / "r.yaml")
+    assert [p.name for p in paths] == ["r_left.yaml", "r_right.yaml", "r_tof.yaml"]
+    y = {n: yaml.safe_load((tmp_path / f"r_{n}.yaml").read_text()) for n in ("left", "right", "tof")}
+    assert [y[n]["distortion_model"] for n in y] == ["plumb_bob", "equidistant", "plumb_bob"]
+    assert y["right"]["distortion_coefficients"]["data"] == d["cameras"]["right"]["dist"]
+    for n in y:
+        b = load_any(tmp_path / f"r_{n}.yaml")["cameras"][n]
+        assert b["kind"] == d["cameras"][n]["kind"] and b["lens_model"] == d["cameras"][n]["lens_model"]
+        assert b["K"] == d["cameras"][n]["K"] and b["dist"] == d["cameras"][n]["dist"]
+    with pytest.raises(InputError, match="--rectify needs a stereo calibration"):
+        export(d, "ros", tmp_path / "x.yaml", rectify=True)
+
+
+def test_matlab_per_camera_and_pairs(tmp_path, fisheye_known):
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    paths = export(d, "matlab", tmp_path / "m.mat")
+    assert [p.name for p in paths] == ["m_left.mat", "m_right.mat", "m_tof.mat", "m_left_right.mat", "m_left_tof.mat"]
+    back = load_any(tmp_path / "m_left_tof.mat")
+    sub = {**d, "rig": {"reference": "left", "cameras": ["left", "tof"]},
+           "cameras": {n: d["cameras"][n] for n in ("left", "tof")}}
+    _same_rig(back, sub, tol=1e-9)
+    assert load_any(tmp_path / "m_right.mat")["cameras"]["right"]["kind"] == "color"
+    with pytest.raises(InputError, match="camera 'right': MATLAB has no Kannala-Brandt"):
+        export(rig_results(fisheye=True), "matlab", tmp_path / "f.mat")
+    assert not list(tmp_path.glob("f*"))
+
+
+def test_json_export_of_one_rig_camera(tmp_path):
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    (p,) = export(d, "json", tmp_path / "all.json")
+    back = load_any(p)
+    assert back["kind"] == "rig" and back["cameras"] == d["cameras"]
+    (p,) = export(d, "json", tmp_path / "tof.json", camera="tof")
+    sub = load_any(p)
+    assert sub["kind"] == "single" and list(sub["cameras"]) == ["tof"] and "rig" not in sub
+    assert list(sub["depth_residuals"]) == ["tof"] and "extrinsics" not in sub["cameras"]["tof"]
+
+
+def test_export_cli_rig_camera_choice_names_and_rollback(tmp_path, run_cli, monkeypatch):
+    from tofcal.formats import export
+    from tofcal.formats.results import write_results
+
+    calib = write_results(tmp_path / "rig.json", _radtan_ok(rig_results()))
+    code, _, err = run_cli("export", calib, "--format", "ros", "-o", tmp_path / "r.yaml", "--camera", "tof")
+    assert code == 0 and [line[6:] for line in err.splitlines() if line.startswith("Wrote ")] == [str(tmp_path / "r.yaml")]
+    code, _, err = run_cli("export", calib, "--format", "kalibr", "-o", tmp_path / "k.yaml", "--camera", "all")
+    assert code == 0 and (tmp_path / "k.yaml").read_text().count("rostopic") == 3
+    code, _, err = run_cli("export", calib, "--format", "opencv", "-o", tmp_path / "o.yaml", "--camera", "rgb")
+    assert code == 2 and "unknown camera 'rgb'; known: left, right, tof, both, all" in err
+    # a later file failing leaves none of this export behind
+    import tofcal.formats.results as res
+
+    real, calls = res.write_text_atomic, []
+
+    def fail_third(path, text, **kw):
+        calls.append(Path(path).name)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real(path, text, **kw)
+
+    monkeypatch.setattr(res, "write_text_atomic", fail_third)
+    with pytest.raises(OSError):
+        export(rig_results(), "opencv", tmp_path / "x.yaml")
+    assert calls == ["x_left.yaml", "x_right.yaml", "x_tof.yaml"] and not list(tmp_path.glob("x*"))
+
+
+def test_all_is_both_for_a_stereo_file_and_overlaps_follow_the_views(tmp_path):
+    import yaml
+
+    from tofcal.formats import export
+
+    d = stereo_v1()
+    a = export(d, "opencv", tmp_path / "a.yaml", camera="both")
+    b = export(d, "opencv", tmp_path / "b.yaml", camera="all")
+    assert [p.name[1:] for p in a] == [p.name[1:] for p in b]
+    assert [p.read_text() for p in a] == [p.read_text() for p in b]
+    r = _radtan_ok(rig_results())
+    r["views"][0]["cameras"] = ["left", "tof"]
+    r["views"][1]["cameras"] = ["left", "right"]
+    (p,) = export(r, "kalibr", tmp_path / "k.yaml")
+    y = yaml.safe_load(p.read_text())
+    assert [y[f"cam{i}"]["cam_overlaps"] for i in range(3)] == [[1, 2], [0], [0]]

@@ -13,16 +13,20 @@ import typer
 
 def register(app: typer.Typer) -> None:
     @app.command("export", help="Export a calibration to OpenCV, ROS, mrcal, MATLAB, Kalibr or JSON "
-                                "(docs/formats.md). Stereo formats: camera 1 = ToF, camera 2 = RGB.")
+                                "(docs/formats.md). Stereo formats: camera 1 = ToF, camera 2 = RGB; "
+                                "a rig: every camera, pairs with the reference as camera 1.")
     def _cmd(
         calib: Path = typer.Argument(..., help="Calibration to export: tofcal results JSON, or any format "
                                                "tofcal reads (OpenCV, ROS, mrcal, MATLAB, Bouguet, Kalibr)."),
         fmt: str = typer.Option(..., "--format", "-f",
                                 help="Output format: json, opencv, ros, mrcal, matlab, kalibr."),
         out_path: Path = typer.Option(..., "-o", "--out",
-                                      help="Output file. Per-camera files are named <stem>_tof / <stem>_rgb "
-                                           "next to it; the OpenCV stereo pair file is FILE itself."),
-        camera: str = typer.Option("both", "--camera", help="Which camera: rgb, tof or both."),
+                                      help="Output file. Per-camera files are named <stem>_<camera> "
+                                           "next to it (<stem>_tof, <stem>_rgb); the OpenCV stereo pair file "
+                                           "is FILE itself, a rig's pairs <stem>_<reference>_<camera>."),
+        camera: str = typer.Option("both", "--camera",
+                                   help="Which camera: a camera of the file (rgb, tof, or a rig's camera "
+                                        "name), or both / all for every camera."),
         rectify: bool = typer.Option(False, "--rectify",
                                      help="ros/opencv: add cv2.stereoRectify R/P (needs equal image sizes)."),
         force: bool = typer.Option(False, "--force", help="Replace existing output files."),
@@ -33,11 +37,12 @@ def register(app: typer.Typer) -> None:
 
         if fmt not in FORMATS:
             raise UsageError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
-        if camera not in ("rgb", "tof", "both"):
-            raise UsageError(f"unknown camera {camera!r}; known: rgb, tof, both")
         from ..errors import InputError
+        from ..formats import camera_choices
 
         results = load_any(calib)
+        if camera not in camera_choices(results):
+            raise UsageError(f"unknown camera {camera!r}; known: {', '.join(camera_choices(results))}")
         try:
             paths = export(results, fmt, out_path, camera=camera, rectify=rectify, force=force)
         except InputError as e:  # name the input when the message names neither file

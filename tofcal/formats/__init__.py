@@ -11,6 +11,10 @@ Conventions of each format (pixel origin, transposes, transform directions, unit
 docs/formats.md; tofcal's own conventions in docs/conventions.md.  In every stereo format
 camera 1 (or ``cam0``) is the ToF camera and camera 2 (``cam1``) the RGB camera, so the
 pair's (R, T) is tofcal's ``R_rgb_tof, t_rgb_tof_mm`` (X_rgb = R X_tof + T).
+
+A rig of N named cameras (kind ``rig``, :func:`tofcal.formats.results.rig_view`) is written
+per camera and per pair (the reference camera with each other camera, the reference as
+camera 1) and, in Kalibr, as one camchain with the reference as ``cam0``.
 """
 
 from __future__ import annotations
@@ -26,12 +30,15 @@ from ..errors import InputError
 #: Export format name -> one-line description.
 FORMATS: dict[str, str] = {
     "json": "the tofcal results file itself (pretty JSON)",
-    "opencv": "cv2.FileStorage YAML (or JSON with a .json name), per camera plus the stereo pair",
-    "ros": "ROS camera_info YAML per camera (plumb_bob / rational_polynomial)",
-    "mrcal": "mrcal .cameramodel per camera (LENSMODEL_OPENCV5/8), reference frame = RGB",
+    "opencv": "cv2.FileStorage YAML (or JSON with a .json name), per camera plus the stereo pair(s)",
+    "ros": "ROS camera_info YAML per camera (plumb_bob / rational_polynomial / equidistant)",
+    "mrcal": "mrcal .cameramodel per camera (LENSMODEL_OPENCV5/8), reference frame = RGB or the rig's reference",
     "matlab": "MATLAB .mat with cameraParameters / stereoParameters fields",
-    "kalibr": "Kalibr camchain YAML (pinhole-radtan, T_cn_cnm1)",
+    "kalibr": "Kalibr camchain YAML (pinhole-radtan / pinhole-equidistant, T_cn_cnm1), every camera",
 }
+
+#: ``--camera`` values that select every camera of the file.
+EVERY_CAMERA = ("both", "all")
 
 #: Which camera is camera 1 and camera 2 in the stereo formats.
 STEREO_ORDER = ("tof", "rgb")
@@ -47,6 +54,7 @@ def camera_entry(K: Any, dist: Any, image_size: Any = None, *, source: str = "",
 
     ``dist`` of 4 or 5 values -> ``opencv5`` (padded with zeros), 8 -> ``opencv8``; OpenCV's
     12/14-coefficient forms are accepted only when the thin-prism / tilt terms are zero.
+    ``lens_model="fisheye"`` (cv2.fisheye, Kannala-Brandt) takes exactly k1 k2 k3 k4.
     ``image_size`` is (width, height) px; left out of the entry when None.
     """
     K = np.asarray(K, dtype=float)
@@ -62,7 +70,11 @@ def camera_entry(K: Any, dist: Any, image_size: Any = None, *, source: str = "",
         d = d[:8]
     if lens_model is None:
         lens_model = "opencv8" if len(d) > 5 else "opencv5"
-    n = 8 if lens_model == "opencv8" else 5
+    if lens_model == "fisheye":
+        if len(d) != 4:
+            raise InputError(f"{source}: a fisheye (Kannala-Brandt) camera takes 4 distortion "
+                             f"coefficients k1 k2 k3 k4, got {len(d)}")
+    n = {"opencv8": 8, "fisheye": 4}.get(lens_model, 5)
     if len(d) > n or len(d) < 4 and len(d) != 0:
         raise InputError(f"{source}: expected 4, 5 or 8 distortion coefficients, got {len(d)}")
     d = d + [0.0] * (n - len(d))
@@ -127,7 +139,7 @@ def unit_scale_to_mm(unit: str, source: str = "") -> float:
 
 def select_cameras(results: dict[str, Any], camera: str = "both", *, source: str = "results"
                    ) -> dict[str, Any]:
-    """{name: CameraModel} of the cameras to export: ``rgb``, ``tof`` or ``both`` (all present)."""
+    """{name: CameraModel} of the cameras to export: one camera's name or ``both`` (all present)."""
     from ..camera import CameraModel
 
     cams = results.get("cameras") or {}
@@ -156,6 +168,96 @@ def stereo_pair(results: dict[str, Any], *, source: str = "results"):
     if not ext:
         return None
     return np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)
+
+
+def rig_cameras(results: dict[str, Any], camera: str = "both", *, source: str = "results"
+                ) -> tuple[str, dict[str, Any], dict[str, dict[str, Any]]]:
+    """The cameras of an N-camera file to export: (reference, {name: CameraModel}, {name:
+    rig_view block}), the reference first, then the file's camera order.
+
+    camera : one camera's name, or ``both`` / ``all`` for every camera.
+    """
+    from .results import rig_view
+
+    view = rig_view(results)
+    ref = view["reference"]
+    names = [ref] + [n for n in view["cameras"] if n != ref]
+    if camera not in EVERY_CAMERA:
+        if camera not in view["cameras"]:
+            raise InputError(f"{source}: no camera {camera!r} (it has: {', '.join(names) or 'none'})")
+        names = [camera]
+    models = {n: select_cameras(results, n, source=source)[n] for n in names}
+    return ref, models, {n: view["cameras"][n] for n in names}
+
+
+def pose_to_reference(block: dict[str, Any], name: str = "", *, source: str = "results"
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(R_ref_cam (3, 3), t_ref_cam_mm (3,)) of a rig_view camera block: X_ref = R X_cam + t."""
+    ext = block.get("extrinsics")
+    if not isinstance(ext, dict):
+        raise InputError(f"{source}: camera {name!r} has no extrinsics to the reference camera")
+    return np.asarray(ext["R"], float).reshape(3, 3), np.asarray(ext["t_mm"], float).reshape(3)
+
+
+def relative_pose(blocks: dict[str, dict[str, Any]], a: str, b: str, *, source: str = "results"
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(R_a_b, t_a_b_mm): X_a = R_a_b X_b + t_a_b, from both cameras' poses to the reference."""
+    from ..geometry import compose, invert
+
+    R_ra, t_ra = pose_to_reference(blocks[a], a, source=source)
+    R_rb, t_rb = pose_to_reference(blocks[b], b, source=source)
+    return compose(*invert(R_ra, t_ra), R_rb, t_rb)
+
+
+def rig_extrinsics_entry(R_ref_cam: Any, t_ref_cam_mm: Any, reference: str, *, source: str = ""
+                         ) -> dict[str, Any]:
+    """A v2 ``cameras.<name>.extrinsics`` entry {to, R, t_mm, rvec} (X_ref = R X_cam + t)."""
+    return {"to": reference, **extrinsics_entry(R_ref_cam, t_ref_cam_mm, source=source)}
+
+
+def make_rig_results(cameras: dict[str, dict[str, Any]], reference: str, *, source_format: str,
+                     source: str | os.PathLike, notes: list[str] | None = None) -> dict[str, Any]:
+    """A kind ``rig`` results dict for an imported N-camera calibration: ``cameras`` in camera
+    order, each with ``kind`` and (but the reference) ``extrinsics`` to ``reference``."""
+    from .results import new_results
+
+    d = new_results("rig")
+    d["rig"] = {"reference": reference, "cameras": list(cameras)}
+    d["cameras"] = cameras
+    d["source_format"] = source_format
+    d["source"] = {"path": str(source), "format": source_format, "notes": list(notes or [])}
+    return d
+
+
+def rig_pair_results(names: tuple[str, str], entries: tuple[dict[str, Any], dict[str, Any]],
+                     kinds: tuple[str, str], R_2_1: Any, t_2_1_mm: Any, *, source_format: str,
+                     source: str | os.PathLike) -> dict[str, Any]:
+    """A kind ``rig`` dict from one pair file of a rig export: camera 1 is the reference and
+    (R_2_1, t_2_1) maps its points into camera 2 (X_2 = R X_1 + T, stereoCalibrate's way)."""
+    from ..geometry import invert
+
+    (n1, n2), (c1, c2) = names, entries
+    c1 = {**c1, "kind": kinds[0]}
+    c2 = {**c2, "kind": kinds[1],
+          "extrinsics": rig_extrinsics_entry(*invert(np.asarray(R_2_1, float), np.asarray(t_2_1_mm, float)),
+                                             n1, source=str(source))}
+    return make_rig_results({n1: c1, n2: c2}, n1, source_format=source_format, source=source)
+
+
+def pair_names(reference: str, names: list[str]) -> list[tuple[str, str]]:
+    """The exported pairs of a rig: (reference, camera) for every other camera."""
+    return [(reference, n) for n in names if n != reference]
+
+
+def sibling_files(out_path: Path, names: list[str], suffix: str | None = None) -> dict[str, Path]:
+    """{name: ``<stem>_<name><suffix>``}; InputError when two names give one file."""
+    paths = {n: sibling(out_path, n, suffix) for n in names}
+    seen: dict[Path, str] = {}
+    for n, p in paths.items():
+        if p in seen:
+            raise InputError(f"{p}: two exported files would share this name ({seen[p]!r} and {n!r})")
+        seen[p] = n
+    return paths
 
 
 def sibling(out_path: Path, name: str, suffix: str | None = None) -> Path:
@@ -200,7 +302,8 @@ def load_any(path: str | os.PathLike, *, camera: str | None = None,
     """Read a calibration in any known format into the tofcal results schema.
 
     The format is detected from the extension and the content.  The returned dict has
-    ``kind`` ``single`` or ``stereo``, ``cameras`` (``K`` in the OpenCV pixel-centre
+    ``kind`` ``single``, ``stereo`` or (a tofcal results file, a camchain of three cameras or
+    more, a pair file of a tofcal rig export) ``rig``, ``cameras`` (``K`` in the OpenCV pixel-centre
     convention, ``dist`` in OpenCV order), for a pair ``extrinsics.tof_to_rgb`` and
     ``stereo``, whatever errors the source reports (``rms_px``, ``mean_px``, ``std_xy_px``,
     ``per_view``, ``std``), ``source_format`` (``tofcal``, ``opencv``, ``ros``, ``mrcal``,
@@ -271,11 +374,11 @@ def load_any(path: str | os.PathLike, *, camera: str | None = None,
     if "cam0" in d:
         from . import kalibr
 
-        return kalibr.read_camchain_dict(d, path)
+        return kalibr.read_camchain_dict(d, path, text=text)
     if "distortion_model" in d or "projection_matrix" in d:
         from . import ros
 
-        return ros.read_camera_info_dict(d, path, camera=camera)
+        return ros.read_camera_info_dict(d, path, camera=camera, text=text)
     from . import opencv
 
     return opencv.read_opencv_dict(opencv.from_json_value(d), path, camera=camera, stereo_names=names)
@@ -311,24 +414,38 @@ def load_camera(path: str | os.PathLike, camera: str = "tof", *,
 # --------------------------------------------------------------------------------------
 # writing
 
+def camera_choices(results: dict[str, Any]) -> list[str]:
+    """What ``--camera`` takes for ``results``: its cameras, then ``both`` and ``all``."""
+    return [*(results.get("cameras") or {}), *EVERY_CAMERA]
+
+
+def check_camera_choice(results: dict[str, Any], camera: str) -> None:
+    """InputError naming the choices unless ``camera`` is one of :func:`camera_choices`."""
+    if camera not in camera_choices(results):
+        raise InputError(f"unknown camera {camera!r}; known: {', '.join(camera_choices(results))}")
+
+
 def export(results: dict[str, Any], fmt: str, out_path: str | os.PathLike, *, camera: str = "both",
            rectify: bool = False, force: bool = False) -> list[Path]:
     """Write ``results`` in format ``fmt`` (one of :data:`FORMATS`); returns the paths written.
 
-    camera : ``rgb``, ``tof`` or ``both`` (every camera in the results).
+    camera : a camera of the results (``rgb``, ``tof``, or a rig's camera name), or ``both`` /
+        ``all`` (every camera in the results).
     rectify : for ``ros`` and ``opencv`` stereo exports, add cv2.stereoRectify's R/P (and Q).
     force : replace existing files (otherwise InputError before anything is written).
 
     File names: a single-file format writes ``out_path``; per-camera files are named
-    ``<stem>_<camera><suffix>`` next to it (the OpenCV stereo pair file is ``out_path``).
+    ``<stem>_<camera><suffix>`` next to it (the OpenCV stereo pair file is ``out_path``; the
+    pairs of a rig are ``<stem>_<reference>_<camera><suffix>``). Each file is written
+    atomically; when one fails, the files this call created are removed.
     """
     from .results import validate
 
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
-    if camera not in ("rgb", "tof", "both"):
-        raise InputError(f"unknown camera {camera!r}; known: rgb, tof, both")
     validate(results, "results")
+    check_camera_choice(results, camera)
+    camera = "both" if camera in EVERY_CAMERA else camera
     out_path = Path(out_path)
     parent = out_path.parent if str(out_path.parent) else Path(".")
     before = set(parent.glob(out_path.stem + "*")) if parent.is_dir() else set()
@@ -349,15 +466,22 @@ def _export(results: dict[str, Any], fmt: str, out_path: Path, *, camera: str, r
         from .results import write_results
 
         check_writable([out_path], force=force)
-        if camera != "both":
+        if camera not in EVERY_CAMERA:
             import copy
 
             sub = copy.deepcopy(results)
             cams = select_cameras(results, camera)
-            sub["cameras"] = {n: results["cameras"][n] for n in cams}
+            sub["cameras"] = {n: sub["cameras"][n] for n in cams}
             sub["kind"] = "single"
             sub.pop("extrinsics", None)
             sub.pop("stereo", None)
+            if "rig" in sub:  # a rig's camera alone: its own reference, its own sections
+                for k in ("rig", "rig_stats"):
+                    sub.pop(k, None)
+                sub["cameras"][camera].pop("extrinsics", None)
+                for k in ("residuals", "depth_residuals"):
+                    if isinstance(sub.get(k), dict):
+                        sub[k] = {n: v for n, v in sub[k].items() if n == camera}
             results = sub
         return [write_results(out_path, results, force=True)]
     if fmt == "opencv":

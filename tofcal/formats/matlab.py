@@ -11,6 +11,10 @@ MATLAB Computer Vision Toolbox (docs/formats.md):
   so RotationOfCamera2 = R' (transpose of OpenCV's R mapping camera-1 points into camera 2)
   and TranslationOfCamera2 = T' (a row).  tofcal writes camera 1 = ToF, camera 2 = RGB.
 - ``MeanReprojectionError`` is the mean Euclidean point error (px), not the RMS.
+- a rig (kind ``rig``): ``cameraParams`` per camera (with ``CameraKind``) and a
+  ``stereoParams`` per pair with the reference as camera 1 (``Camera1Kind``,
+  ``Camera2Kind``); MATLAB's fisheye model is Scaramuzza's, not Kannala-Brandt, so a
+  ``fisheye`` camera is refused.
 
 Bouguet's Camera Calibration Toolbox (``Calib_Results.m`` / ``.mat``):
 - ``fc`` [fx; fy], ``cc`` [cx; cy], ``alpha_c`` skew (K(1,2) = alpha_c * fc(1)),
@@ -34,8 +38,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from . import (STEREO_ORDER, camera_entry, camera_name, check_writable, extrinsics_entry, make_results,
-               select_cameras, stereo_pair, write_bytes_atomic)
+from . import (STEREO_ORDER, camera_entry, camera_name, check_writable, extrinsics_entry, make_results, pair_names,
+               relative_pose, rig_cameras, rig_pair_results, select_cameras, sibling_files, stereo_pair,
+               write_bytes_atomic)
 
 #: Bouguet's *_error values are this many standard deviations.
 BOUGUET_SIGMAS = 3.0
@@ -186,6 +191,19 @@ def read_mat(path: str | os.PathLike, *, camera: str | None = None,
                 raise InputError(f"{path}: missing field {k} (a struct) of a stereoParameters struct")
         n1 = _str(s.get("Camera1Name")) or stereo_names[0]
         n2 = _str(s.get("Camera2Name")) or stereo_names[1]
+        kinds = (_str(s.get("Camera1Kind")), _str(s.get("Camera2Kind")))
+        if None not in kinds:  # a pair of a tofcal rig export: camera 1 is the reference
+            for k in ("RotationOfCamera2", "TranslationOfCamera2"):
+                if k not in s:
+                    raise InputError(f"{path}: missing field {k} of a stereoParameters struct")
+            from . import unit_scale_to_mm
+
+            R_2_1 = _arr(s, "RotationOfCamera2", path, "").reshape(3, 3).T
+            t_2_1 = _arr(s, "TranslationOfCamera2", path, "").ravel() * unit_scale_to_mm(
+                _str(s.get("WorldUnits")) or "mm", str(path))
+            c1 = _camera_from_struct(s["CameraParameters1"], path, "CameraParameters1.")
+            c2 = _camera_from_struct(s["CameraParameters2"], path, "CameraParameters2.")
+            return rig_pair_results((n1, n2), (c1, c2), kinds, R_2_1, t_2_1, source_format="matlab", source=path)
         if {n1, n2} != {"tof", "rgb"}:
             raise InputError(f"{path}: stereo cameras named {n1!r} and {n2!r}; tofcal needs 'tof' and 'rgb'")
         c1 = _camera_from_struct(s["CameraParameters1"], path, "CameraParameters1.")
@@ -228,6 +246,9 @@ def read_mat(path: str | os.PathLike, *, camera: str | None = None,
                             stereo=stereo)
     c = _camera_from_struct(s, path)
     notes: list[str] = []
+    if _str(s.get("CameraKind")) and _str(s.get("CameraName")):  # a camera of a tofcal rig export
+        c["kind"] = _str(s["CameraKind"])
+        return make_results({camera or _str(s["CameraName"]): c}, source_format="matlab", source=path)
     name = camera or camera_name(_str(s.get("CameraName")), notes)
     return make_results({name: c}, source_format="matlab", source=path, notes=notes)
 
@@ -341,6 +362,9 @@ def bouguet_m_text(results: dict[str, Any], camera: str = "rgb") -> str:
 
 def camera_struct(name: str, cam, entry: dict[str, Any]) -> dict[str, Any]:
     """cameraParameters fields (MATLAB conventions) for one camera."""
+    if cam.lens_model == "fisheye":
+        raise InputError(f"camera {name!r}: MATLAB has no Kannala-Brandt (OpenCV fisheye) model (its "
+                         "fisheyeParameters are Scaramuzza's); export it as kalibr, opencv or ros")
     if cam.lens_model == "opencv8" and any(cam.dist[5:]):
         raise InputError(f"camera {name!r}: MATLAB cameraParameters has no k4..k6 "
                          "(rational model); calibrate with lens model opencv5")
@@ -394,6 +418,10 @@ def export_matlab(results: dict[str, Any], out_path: str | os.PathLike, *, camer
     out_path = Path(out_path)
     if out_path.suffix.lower() != ".mat":
         raise InputError(f"{out_path}: a MATLAB export needs a .mat file name")
+    from .results import is_rig
+
+    if is_rig(results):
+        return _export_rig(results, out_path, camera=camera, force=force)
     cams = select_cameras(results, camera)
     pair = stereo_pair(results) if camera == "both" else None
     if len(cams) == 1 or pair is None:
@@ -422,3 +450,42 @@ def export_matlab(results: dict[str, Any], out_path: str | os.PathLike, *, camer
     buf = io.BytesIO()
     scipy.io.savemat(buf, var, oned_as="row", do_compression=True)
     return [write_bytes_atomic(out_path, buf.getvalue())]
+
+
+def _mat_bytes(var: dict[str, Any]) -> bytes:
+    import io
+
+    import scipy.io
+
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, var, oned_as="row", do_compression=True)
+    return buf.getvalue()
+
+
+def _export_rig(results: dict[str, Any], out_path: Path, *, camera: str, force: bool) -> list[Path]:
+    """A rig: ``cameraParams`` in ``<stem>_<name>.mat`` per camera and ``stereoParams`` in
+    ``<stem>_<reference>_<name>.mat`` per pair (camera 1 = the reference); ``out_path``
+    itself when one camera is selected."""
+    ref, cams, blocks = rig_cameras(results, camera)
+
+    def one(n: str) -> dict[str, Any]:
+        return {"cameraParams": {**camera_struct(n, cams[n], results["cameras"][n]),
+                                 "CameraKind": blocks[n]["kind"]}}
+
+    if len(cams) == 1:
+        files = {out_path: one(next(iter(cams)))}
+    else:
+        pairs = pair_names(ref, list(cams))
+        paths = sibling_files(out_path, list(cams) + [f"{a}_{b}" for a, b in pairs])
+        files = {paths[n]: one(n) for n in cams}
+        for a, b in pairs:
+            R, t = relative_pose(blocks, b, a)  # X_b = R X_a + t
+            files[paths[f"{a}_{b}"]] = {"stereoParams": {
+                "CameraParameters1": camera_struct(a, cams[a], results["cameras"][a]),
+                "CameraParameters2": camera_struct(b, cams[b], results["cameras"][b]),
+                "Camera1Name": a, "Camera2Name": b,
+                "Camera1Kind": blocks[a]["kind"], "Camera2Kind": blocks[b]["kind"],
+                "RotationOfCamera2": R.T, "TranslationOfCamera2": t.reshape(1, 3), "WorldUnits": "mm"}}
+    data = {p: _mat_bytes(var) for p, var in files.items()}  # every struct built before any write
+    check_writable(list(data), force=force)
+    return [write_bytes_atomic(p, b) for p, b in data.items()]

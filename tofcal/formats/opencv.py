@@ -10,6 +10,11 @@ Layouts read (docs/formats.md):
   returns them: (R, T) map camera-1 points into camera 2, X2 = R X1 + T.  tofcal writes
   camera 1 = ToF, camera 2 = RGB, so R = R_rgb_tof and T = t_rgb_tof_mm.
 
+A rig (kind ``rig``) is written per camera (``camera_kind`` added) and per pair: the
+reference as camera 1 and each other camera as camera 2 (``camera_1_kind``,
+``camera_2_kind``), R, T mapping reference points into the other camera (X2 = R X1 + T);
+the reader turns such a pair file back into a kind ``rig`` dict.
+
 Pixel convention: OpenCV's, (0, 0) is the centre of the top-left pixel, same as tofcal.
 Lengths: mm unless the file says ``translation_unit``.
 """
@@ -23,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from . import (STEREO_ORDER, camera_entry, camera_name, check_writable, extrinsics_entry, make_results,
-               select_cameras, sibling, stereo_pair, unit_scale_to_mm)
+from . import (STEREO_ORDER, camera_entry, camera_name, check_writable, extrinsics_entry, make_results, pair_names,
+               relative_pose, rig_cameras, rig_pair_results, select_cameras, sibling, sibling_files, stereo_pair,
+               unit_scale_to_mm)
 
 _K_KEYS = ("camera_matrix", "cameraMatrix", "K", "M", "intrinsic_matrix", "intrinsics_matrix")
 _D_KEYS = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "dist", "distortion")
@@ -189,7 +195,7 @@ def _camera_from(d: dict[str, Any], kkeys, dkeys, path, *, suffix: str = "", siz
     D = np.zeros(5) if dk is None else np.ravel(as_matrix(D, None, dk, path))
     lens = d.get("lens_model" + suffix)
     e = camera_entry(K, D, _size(d, size_suffix), source=str(path),
-                     lens_model=lens if lens in ("opencv5", "opencv8") else None)
+                     lens_model=lens if lens in ("opencv5", "opencv8", "fisheye") else None)
     _errors(d, e, suffix)
     return e
 
@@ -212,6 +218,13 @@ def read_opencv_dict(d: Any, path: str | os.PathLike, *, camera: str | None = No
                 c["image_size"] = list(common)
         n1 = str(d.get("camera_1_name") or stereo_names[0])
         n2 = str(d.get("camera_2_name") or stereo_names[1])
+        if "camera_1_kind" in d and "camera_2_kind" in d:  # a pair file of a tofcal rig export
+            if "R" not in d or "T" not in d:
+                raise InputError(f"{path}: a rig pair file without R and T")
+            R = as_matrix(d["R"], (3, 3), "R", path)
+            T = as_matrix(d["T"], (3,), "T", path) * unit_scale_to_mm(d.get("translation_unit", "mm"), str(path))
+            return rig_pair_results((n1, n2), (c1, c2), (str(d["camera_1_kind"]), str(d["camera_2_kind"])),
+                                    R, T, source_format="opencv", source=path)
         if {n1, n2} != {"tof", "rgb"}:
             raise InputError(f"{path}: stereo cameras named {n1!r} and {n2!r}; tofcal needs 'tof' and 'rgb'")
         cameras = {n1: c1, n2: c2}
@@ -250,6 +263,9 @@ def read_opencv_dict(d: Any, path: str | os.PathLike, *, camera: str | None = No
     if c is None:
         raise InputError(f"{path}: unknown layout: no field 'camera_matrix' (or cameraMatrix, K) for "
                          "one camera, nor 'K1'/'K2' (or M1/M2) for a stereo pair")
+    if "camera_kind" in d and d.get("camera_name"):  # a camera of a tofcal rig export: keep its name
+        c["kind"] = str(d["camera_kind"])
+        return make_results({camera or str(d["camera_name"]): c}, source_format="opencv", source=path)
     name = camera or camera_name(d.get("camera_name") or d.get("name"), notes)
     return make_results({name: c}, source_format="opencv", source=path, notes=notes)
 
@@ -348,6 +364,9 @@ def stereo_rectify(cam1, cam2, R_2_1: np.ndarray, t_2_1: np.ndarray, *, source: 
     """
     import cv2
 
+    if "fisheye" in (cam1.lens_model, cam2.lens_model):
+        raise InputError(f"{source}: stereo rectification of a fisheye camera is not supported "
+                         "(cv2.stereoRectify models opencv5/8 lenses); export without --rectify")
     if cam1.image_size != cam2.image_size:
         raise InputError(f"{source}: stereo rectification needs equal image sizes (tof "
                          f"{cam1.width}x{cam1.height}, rgb {cam2.width}x{cam2.height}); "
@@ -364,6 +383,17 @@ def _skew(t: np.ndarray) -> np.ndarray:
     return np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]], float)
 
 
+def pair_items(c1, c2, R_2_1: np.ndarray, t_2_1_mm: np.ndarray) -> list[tuple[str, Any]]:
+    """K1 D1 K2 D2, R T (X2 = R X1 + T, mm), E = [T]x R and F = K2^-T E K1^-1 (F[2][2] = 1)."""
+    R, t = np.asarray(R_2_1, float), np.asarray(t_2_1_mm, float)
+    items: list[tuple[str, Any]] = [("K1", c1.K), ("D1", c1.dist_array.reshape(1, -1)),
+                                    ("K2", c2.K), ("D2", c2.dist_array.reshape(1, -1)),
+                                    ("R", R), ("T", t.reshape(3, 1)), ("translation_unit", "mm")]
+    E = _skew(t) @ R
+    F = np.linalg.inv(c2.K).T @ E @ np.linalg.inv(c1.K)
+    return items + [("E", E), ("F", F / F[2, 2] if abs(F[2, 2]) > 1e-300 else F)]
+
+
 def export_opencv(results: dict[str, Any], out_path: str | os.PathLike, *, camera: str = "both",
                   rectify: bool = False, force: bool = False) -> list[Path]:
     """Write FileStorage files: per camera, plus the stereo pair file at ``out_path``.
@@ -377,6 +407,10 @@ def export_opencv(results: dict[str, Any], out_path: str | os.PathLike, *, camer
 
     out_path = Path(out_path)
     fmt = _fmt_of(out_path)
+    from .results import is_rig
+
+    if is_rig(results):
+        return _export_rig(results, out_path, fmt, camera=camera, rectify=rectify, force=force)
     cams = select_cameras(results, camera)
     pair = stereo_pair(results) if camera == "both" else None
     if rectify and (pair is None or not {"tof", "rgb"} <= set(cams)):
@@ -393,12 +427,7 @@ def export_opencv(results: dict[str, Any], out_path: str | os.PathLike, *, camer
             R, t = pair
             c1, c2 = cams["tof"], cams["rgb"]
             items = head + [("camera_1_name", "tof"), ("camera_2_name", "rgb")]
-            items += [("K1", c1.K), ("D1", c1.dist_array.reshape(1, -1)),
-                      ("K2", c2.K), ("D2", c2.dist_array.reshape(1, -1)),
-                      ("R", R), ("T", t.reshape(3, 1)), ("translation_unit", "mm")]
-            E = _skew(t) @ R
-            F = np.linalg.inv(c2.K).T @ E @ np.linalg.inv(c1.K)
-            items += [("E", E), ("F", F / F[2, 2] if abs(F[2, 2]) > 1e-300 else F)]
+            items += pair_items(c1, c2, R, t)
             st = results.get("stereo") or {}
             if st.get("rms_px") is not None:
                 items.append(("rms", float(st["rms_px"])))
@@ -413,5 +442,40 @@ def export_opencv(results: dict[str, Any], out_path: str | os.PathLike, *, camer
             if rectify:
                 items += list(stereo_rectify(c1, c2, R, t).items())
             files[out_path] = items
+    check_writable(list(files), force=force)
+    return [write_text_atomic(p, filestorage_text(items, fmt=fmt), force=True) for p, items in files.items()]
+
+
+def _export_rig(results: dict[str, Any], out_path: Path, fmt: str, *, camera: str, rectify: bool,
+                force: bool) -> list[Path]:
+    """A rig: ``<stem>_<name>`` per camera and ``<stem>_<reference>_<name>`` per pair (the
+    reference as camera 1); ``out_path`` itself when one camera is selected."""
+    from .. import __version__
+    from .results import write_text_atomic
+
+    if rectify:
+        raise InputError("--rectify needs a stereo calibration (kind stereo); a rig's pairs are not "
+                         "rectified by the opencv export")
+    ref, cams, blocks = rig_cameras(results, camera)
+    head = [("calibration_tool", f"tofcal {__version__}")]
+
+    def one(n: str) -> list[tuple[str, Any]]:
+        items = camera_items(n, cams[n], results["cameras"][n])
+        return head + items[:1] + [("camera_kind", blocks[n]["kind"])] + items[1:]
+
+    if len(cams) == 1:
+        files = {out_path: one(next(iter(cams)))}
+    else:
+        pairs = pair_names(ref, list(cams))
+        paths = sibling_files(out_path, list(cams) + [f"{a}_{b}" for a, b in pairs])
+        files = {paths[n]: one(n) for n in cams}
+        for a, b in pairs:
+            R, t = relative_pose(blocks, b, a)  # X_b = R X_a + t: camera 1 = the reference
+            items = head + [("camera_1_name", a), ("camera_2_name", b), ("camera_1_kind", blocks[a]["kind"]),
+                            ("camera_2_kind", blocks[b]["kind"])]
+            items += pair_items(cams[a], cams[b], R, t)
+            items += camera_items(a, cams[a], results["cameras"][a], suffix="_1")
+            items += camera_items(b, cams[b], results["cameras"][b], suffix="_2")
+            files[paths[f"{a}_{b}"]] = items
     check_writable(list(files), force=force)
     return [write_text_atomic(p, filestorage_text(items, fmt=fmt), force=True) for p, items in files.items()]
