@@ -1,7 +1,8 @@
 """The tofcal results file (docs/results-format.md): versioned JSON, written atomically.
 
-The same schema holds a calibration (``kind`` single or stereo) and a synthetic rig's
-ground truth (``kind`` truth).
+The same schema holds a calibration (``kind`` single, stereo or rig) and a synthetic rig's
+ground truth (``kind`` truth). New files are schema version 2; version 1 files stay
+readable everywhere (:func:`rig_view` gives both the same N-camera shape).
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ import numpy as np
 from ..errors import InputError
 
 SCHEMA = "tofcal.results"
-SCHEMA_VERSION = 1
-KINDS = ("single", "stereo", "truth")
+SCHEMA_VERSION = 2
+READ_VERSIONS = (1, 2)
+KINDS = ("single", "stereo", "truth", "rig")
+CAMERA_KINDS = ("color", "tof")
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -229,19 +232,96 @@ def _check_camera_values(cam: dict[str, Any], what: str) -> None:
         raise InputError(f"{what}.lens_model': unknown lens model {lm!r}; known: {', '.join(LENS_MODELS)}")
 
 
+def _check_rotation(value: Any, what: str) -> None:
+    """InputError ``what ...`` unless ``value`` is a 3x3 rotation matrix (to 1e-6)."""
+    _check_numbers(value, (3, 3), what)
+    R = np.asarray(value, float)
+    if not np.all(np.isfinite(R)):
+        raise InputError(f"{what} must be finite numbers (NaN or inf found)")
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise InputError(f"{what} is not a rotation matrix (R^T R != I or det(R) != 1)")
+
+
+def _check_extrinsics(ext: Any, source: str, field: str, reference: str | None) -> None:
+    """InputError unless ``ext`` (the value of ``field``) holds ``R`` (3x3 rotation) and
+    ``t_mm`` (3,) and, when it names its frame (``to``), names ``reference``."""
+    what = f"{source}: field '{field}"
+    if not isinstance(ext, dict):
+        raise InputError(f"{what}' must be an object")
+    for k in ("R", "t_mm"):
+        if k not in ext:
+            raise InputError(f"{source}: missing field '{field}.{k}'")
+    _check_rotation(ext["R"], f"{what}.R'")
+    _check_numbers(ext["t_mm"], (3,), f"{what}.t_mm'")
+    if not np.all(np.isfinite(np.asarray(ext["t_mm"], float))):
+        raise InputError(f"{what}.t_mm' must be finite numbers (NaN or inf found)")
+    to = ext.get("to")
+    if reference is not None and to is not None and to != reference:
+        raise InputError(f"{what}.to' must name the reference camera {reference!r}, got {to!r}")
+
+
+def _check_rig(d: dict[str, Any], source: str) -> None:
+    """The v2 N-camera fields: ``rig`` (reference, camera order) and per-camera ``kind`` and
+    ``extrinsics`` (required for kind rig, checked when present otherwise)."""
+    cams = d["cameras"]
+    is_rig = d["kind"] == "rig"
+    rig = d.get("rig")
+    reference = None
+    if rig is None and is_rig:
+        raise InputError(f"{source}: missing field 'rig'")
+    if rig is not None:
+        if not isinstance(rig, dict):
+            raise InputError(f"{source}: field 'rig' must be an object")
+        if "reference" not in rig:
+            raise InputError(f"{source}: missing field 'rig.reference'")
+        reference = rig["reference"]
+        if reference not in cams:
+            raise InputError(f"{source}: field 'rig.reference' must name a camera "
+                             f"({', '.join(cams)}), got {reference!r}")
+        order = rig.get("cameras")
+        if order is not None:
+            if not isinstance(order, list) or sorted(map(str, order)) != sorted(cams) \
+                    or len(set(order)) != len(order):
+                raise InputError(f"{source}: field 'rig.cameras' must list each camera once "
+                                 f"({', '.join(cams)}), got {order!r}")
+    for name, cam in cams.items():
+        what = f"{source}: field 'cameras.{name}"
+        if "kind" not in cam and is_rig:
+            raise InputError(f"{source}: missing field 'cameras.{name}.kind'")
+        if "kind" in cam and cam["kind"] not in CAMERA_KINDS:
+            raise InputError(f"{what}.kind' must be one of {', '.join(CAMERA_KINDS)}, got {cam['kind']!r}")
+        if "extrinsics" in cam:
+            _check_extrinsics(cam["extrinsics"], source, f"cameras.{name}.extrinsics", reference)
+            ext = cam["extrinsics"]
+            if name == reference and (np.abs(np.asarray(ext["R"], float) - np.eye(3)).max() > 1e-9
+                                      or np.abs(np.asarray(ext["t_mm"], float)).max() > 1e-9):
+                raise InputError(f"{what}.extrinsics' of the reference camera must be the identity "
+                                 f"(R = I, t_mm = 0)")
+        elif is_rig and name != reference:
+            raise InputError(f"{source}: missing field 'cameras.{name}.extrinsics'")
+
+
 def validate(d: Any, source: str = "results") -> dict[str, Any]:
-    """Check a results dict against schema version 1; InputError names what is wrong."""
+    """Check a results dict against schema version 1 or 2; InputError names what is wrong.
+
+    Kind ``rig`` (version 2 only) needs ``rig.reference`` naming a camera, a ``kind``
+    (color | tof) on every camera and ``extrinsics`` (R 3x3, t_mm (3,)) on every camera but
+    the reference. Kind ``stereo`` keeps the version 1 checks in both versions; the v2
+    fields are checked wherever they are present.
+    """
     if not isinstance(d, dict):
         raise InputError(f"{source}: not a tofcal results file (top level is not an object)")
     if d.get("schema") != SCHEMA:
         raise InputError(f"{source}: not a tofcal results file (schema is {d.get('schema')!r}, "
                          f"expected {SCHEMA!r})")
     v = d.get("schema_version")
-    if v != SCHEMA_VERSION:
-        raise InputError(f"{source}: results schema version {v!r}; this tofcal reads version "
-                         f"{SCHEMA_VERSION}")
+    if type(v) is not int or v not in READ_VERSIONS:
+        raise InputError(f"{source}: results schema version {v!r}; this tofcal reads versions "
+                         f"{' and '.join(map(str, READ_VERSIONS))}")
     if d.get("kind") not in KINDS:
         raise InputError(f"{source}: field 'kind' must be one of {', '.join(KINDS)}, got {d.get('kind')!r}")
+    if d["kind"] == "rig" and v < 2:
+        raise InputError(f"{source}: field 'kind' is 'rig', which needs schema_version 2, got {v}")
     cams = d.get("cameras")
     if not isinstance(cams, dict) or not cams:
         raise InputError(f"{source}: missing field 'cameras'")
@@ -266,6 +346,8 @@ def validate(d: Any, source: str = "results") -> dict[str, Any]:
             if k not in ext:
                 raise InputError(f"{source}: missing field 'extrinsics.tof_to_rgb.{k}'")
             _check_numbers(ext[k], shape, f"{source}: field 'extrinsics.tof_to_rgb.{k}'")
+    if v >= 2:
+        _check_rig(d, source)
     return d
 
 
@@ -280,3 +362,106 @@ def read_results(path: str | os.PathLike) -> dict[str, Any]:
 def write_results(path: str | os.PathLike, d: dict[str, Any], *, force: bool = True) -> Path:
     validate(d, str(path))
     return write_json_atomic(path, d, force=force)
+
+
+# --------------------------------------------------------------------------------------
+# One N-camera view of every layout (v1 single / stereo / truth, v2 stereo / rig / truth)
+
+def is_rig(d: dict[str, Any]) -> bool:
+    """True for an N-camera file read through :func:`rig_view` only: kind ``rig``, or a v2
+    ``truth`` of an N-camera synthetic rig (a ``rig`` block and no v1 ``extrinsics.tof_to_rgb``).
+    Single and stereo files (v1 or v2) keep their v1 layout and are False."""
+    if d.get("kind") == "rig":
+        return True
+    return (d.get("kind") == "truth" and isinstance(d.get("rig"), dict)
+            and not (d.get("extrinsics") or {}).get("tof_to_rgb"))
+
+
+def _camera_kind(name: str) -> str:
+    """The kind of a v1 camera, which the v1 layout gives by name only: ``tof`` or ``rgb``."""
+    return "tof" if name == "tof" else "color"
+
+
+def _identity_extrinsics(reference: str) -> dict[str, Any]:
+    return {"to": reference, "R": np.eye(3).tolist(), "t_mm": [0.0, 0.0, 0.0], "rvec": [0.0, 0.0, 0.0]}
+
+
+def _v2_extrinsics(ext: dict[str, Any], reference: str) -> dict[str, Any]:
+    """``ext`` (v2 per-camera extrinsics or the v1 ``extrinsics.tof_to_rgb``) in the v2 form:
+    to, R, t_mm, rvec and, when known, std_rvec_deg, std_t_mm, std_rotation_deg."""
+    from ..geometry import R_from_rvec, rvec_from_R
+
+    out = {k: v for k, v in ext.items() if k != "std"}
+    out.setdefault("to", reference)
+    if "R" not in out:
+        out["R"] = R_from_rvec(out["rvec"]).tolist()
+    if "rvec" not in out:
+        out["rvec"] = rvec_from_R(np.asarray(out["R"], float)).tolist()
+    std = ext.get("std") or {}  # v1: {"rvec": rad, "t_mm": mm}
+    if "rvec" in std and "std_rvec_deg" not in out:
+        out["std_rvec_deg"] = np.degrees(np.asarray(std["rvec"], float)).tolist()
+    if "t_mm" in std and "std_t_mm" not in out:
+        out["std_t_mm"] = list(std["t_mm"])
+    return out
+
+
+def rig_view(d: dict[str, Any]) -> dict[str, Any]:
+    """A results dict of any version and kind as N named cameras (docs/results-format.md).
+
+    Returns ``{"reference": name, "cameras": {name: block}}`` in the file's camera order
+    (``rig.cameras``, else the order of ``cameras``). Each block is the file's camera block
+    with ``kind`` (color | tof) and ``extrinsics`` {to, R, t_mm, rvec, [std_rvec_deg,
+    std_t_mm, std_rotation_deg]} (X_reference = R X_camera + t, mm) filled in, and for a
+    ToF camera ``depth_model`` and ``depth_kind`` when the file has them.
+
+    v1 (and v2 stereo files without the v2 fields): the reference is ``rgb`` (else the only
+    camera), the ``tof`` camera's extrinsics are ``extrinsics.tof_to_rgb`` (its std in
+    radians becomes ``std_rvec_deg``) and its depth model the top-level ``depth_model`` /
+    ``depth_kind``. A camera whose pose the file does not hold (two cameras without a pair)
+    has no ``extrinsics``. The blocks are new dicts; the values inside are shared with ``d``.
+    """
+    cams = d.get("cameras") or {}
+    rig = d.get("rig") if isinstance(d.get("rig"), dict) else {}
+    listed = [n for n in (rig.get("cameras") or []) if n in cams]
+    order = listed + [n for n in cams if n not in listed]
+    reference = rig.get("reference")
+    if reference not in cams:
+        reference = "rgb" if "rgb" in cams else (order[0] if order else None)
+    pair = (d.get("extrinsics") or {}).get("tof_to_rgb") if isinstance(d.get("extrinsics"), dict) else None
+    out: dict[str, dict[str, Any]] = {}
+    for name in order:
+        cam = dict(cams[name])
+        cam.setdefault("kind", _camera_kind(name))
+        if isinstance(cam.get("extrinsics"), dict):
+            cam["extrinsics"] = _v2_extrinsics(cam["extrinsics"], reference)
+        elif name == reference:
+            cam["extrinsics"] = _identity_extrinsics(reference)
+        elif name == "tof" and reference == "rgb" and isinstance(pair, dict) and "R" in pair:
+            cam["extrinsics"] = _v2_extrinsics(pair, "rgb")
+        else:
+            cam.pop("extrinsics", None)
+        if cam["kind"] == "tof":
+            if "depth_model" not in cam and isinstance(d.get("depth_model"), dict):
+                cam["depth_model"] = d["depth_model"]
+            if "depth_kind" not in cam and d.get("depth_kind") is not None:
+                cam["depth_kind"] = d["depth_kind"]
+        out[name] = cam
+    return {"reference": reference, "cameras": out}
+
+
+def tof_cameras(d: dict[str, Any]) -> list[str]:
+    """Names of the ToF cameras of ``d`` (any layout), in camera order."""
+    return [n for n, c in rig_view(d)["cameras"].items() if c["kind"] == "tof"]
+
+
+def depth_residuals_by_camera(d: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The ``depth_residuals`` entries per ToF camera: {camera: [{"view", "distance_mm",
+    "residual_mm"}, ...]}, from the v2 rig layout (a dict by camera) or the v1 layout (one
+    list, the ToF camera's: ``tof``, else the file's only ToF camera). Absent: {}."""
+    dr = d.get("depth_residuals")
+    if isinstance(dr, dict):
+        return {str(k): list(v or []) for k, v in dr.items()}
+    if isinstance(dr, list) and dr:
+        tofs = tof_cameras(d)
+        return {"tof" if "tof" in tofs or not tofs else tofs[0]: list(dr)}
+    return {}

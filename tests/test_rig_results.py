@@ -1,0 +1,517 @@
+"""Results schema v2 for a rig of N named cameras: validation, rig_view, exports, report, gates."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tofcal.errors import InputError
+from tofcal.formats.results import new_results, validate
+from tofcal.geometry import R_from_rvec, rvec_from_R
+
+
+def _camera(kind: str, size, fx, cx, cy, dist, *, lens_model="opencv5", rms=0.2, std=True):
+    cam = {"kind": kind, "image_size": list(size), "lens_model": lens_model,
+           "K": [[fx, 0.0, cx], [0.0, fx * 1.002, cy], [0.0, 0.0, 1.0]], "dist": list(dist),
+           "rms_px": rms, "mean_px": rms * 0.85, "sigma_px": rms,
+           "per_view": [{"view": "0000", "rms_px": rms, "mean_px": rms * 0.85, "n_points": 54},
+                        {"view": "0001", "rms_px": rms * 1.1, "mean_px": rms * 0.9, "n_points": 54}]}
+    if std:
+        cam["std"] = {"fx": 0.3, "fy": 0.31, "cx": 0.2, "cy": 0.21, "dist": [1e-3] * len(dist)}
+    return cam
+
+
+def _extrinsics(rvec, t_mm, *, to="left"):
+    R = R_from_rvec(rvec)
+    return {"to": to, "R": R.tolist(), "t_mm": list(t_mm), "rvec": rvec_from_R(R).tolist(),
+            "std_rvec_deg": [0.01, 0.02, 0.015], "std_t_mm": [0.1, 0.12, 0.3], "std_rotation_deg": 0.02}
+
+
+def rig_results(*, fisheye: bool = False) -> dict:
+    """A kind "rig" v2 file as SCHEMA-V2.md describes it: left (reference, colour), right
+    (colour, fisheye when asked) and tof (ToF with a depth model)."""
+    d = new_results("rig")
+    d["board"] = {"spec": "checkerboard:9x6:40", "kind": "checkerboard", "cols": 9, "rows": 6,
+                  "pitch_mm": 40.0}
+    d["rig"] = {"reference": "left", "cameras": ["left", "right", "tof"]}
+    right_dist = [0.02, -0.01, 0.003, -0.001] if fisheye else [-0.12, 0.04, 0.0005, -0.0002, 0.01]
+    d["cameras"] = {
+        "left": {**_camera("color", (1280, 960), 1000.5, 640.25, 480.125, [-0.1, 0.05, 0.001, -0.0005, 0.01]),
+                 "extrinsics": {**_extrinsics([0, 0, 0], [0, 0, 0]), "std_rvec_deg": [0, 0, 0],
+                                "std_t_mm": [0, 0, 0], "std_rotation_deg": 0.0}},
+        "right": {**_camera("color", (1280, 960), 990.0, 630.5, 470.5, right_dist,
+                            lens_model="fisheye" if fisheye else "opencv5", rms=0.25),
+                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [-120.0, 1.5, 2.0])},
+        "tof": {**_camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
+                "extrinsics": _extrinsics([-0.02, 0.01, 0.03], [-40.0, -20.0, 5.0]),
+                "depth_model": {"kind": "scale_offset", "scale": 1.002, "offset_mm": -3.5,
+                                "std": {"scale": 4e-4, "offset_mm": 0.8},
+                                "valid_range_mm": [400.0, 2000.0], "estimated": True},
+                "depth_kind": "z"},
+    }
+    d["views"] = [{"view": f"000{i}", "R_left_board": np.eye(3).tolist(),
+                   "t_left_board_mm": [-160.0 + 10 * i, -100.0, 900.0 + 50 * i],
+                   "cameras": ["left", "right", "tof"],
+                   "sigma": {"left_px": 0.2, "right_px": 0.25, "tof_px": 0.1, "tof.depth_mm": 1.5}}
+                  for i in range(2)]
+    d["depth_residuals"] = {"tof": [{"view": "0000", "distance_mm": [900.0, 950.0, 1000.0],
+                                     "residual_mm": [0.5, -0.4, 1.1]},
+                                    {"view": "0001", "distance_mm": [960.0, 990.0],
+                                     "residual_mm": [-0.9, 0.3]}]}
+    d["rig_stats"] = {"rms_px": 0.2, "mean_px": 0.17, "depth_residual_mm": {"tof": 0.8}}
+    return d
+
+
+def stereo_v1() -> dict:
+    """A v1 stereo file (cameras rgb and tof, extrinsics.tof_to_rgb, top-level depth model)."""
+    d = new_results("stereo")
+    d["schema_version"] = 1
+    d["cameras"] = {
+        "rgb": _camera("color", (640, 480), 600.5, 320.25, 240.125, [-0.1, 0.05, 0.001, -0.0005, 0.01]),
+        "tof": _camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
+    }
+    for cam in d["cameras"].values():
+        del cam["kind"]
+    R = R_from_rvec([0.01, -0.02, 0.005])
+    d["extrinsics"] = {"tof_to_rgb": {"R": R.tolist(), "t_mm": [-25.0, 1.5, 0.3],
+                                      "rvec": rvec_from_R(R).tolist(),
+                                      "std": {"rvec": [1e-4, 2e-4, 3e-4], "t_mm": [0.1, 0.1, 0.2]}}}
+    d["depth_model"] = {"kind": "scale_offset", "scale": 1.001, "offset_mm": 2.0,
+                        "std": {"scale": 5e-4, "offset_mm": 1.0}, "valid_range_mm": [300.0, 1500.0],
+                        "estimated": True}
+    d["depth_kind"] = "z"
+    d["stereo"] = {"rms_px": 0.19, "mean_px": 0.15, "depth_residual_mm": 1.1}
+    d["views"] = [{"view": "0000", "R_rgb_board": np.eye(3).tolist(), "t_rgb_board_mm": [0.0, 0.0, 800.0]}]
+    d["depth_residuals"] = [{"view": "0000", "distance_mm": [800.0, 820.0], "residual_mm": [0.4, -0.6]}]
+    return d
+
+
+# --------------------------------------------------------------------------------------
+# validate
+
+def test_validate_accepts_rig_v2_and_v1_stereo():
+    assert validate(rig_results())["kind"] == "rig"
+    assert validate(stereo_v1())["schema_version"] == 1
+    v2 = stereo_v1()
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    v2["cameras"]["rgb"]["kind"] = "color"
+    v2["cameras"]["tof"]["kind"] = "tof"
+    v2["cameras"]["tof"]["extrinsics"] = {"to": "rgb", **{k: v2["extrinsics"]["tof_to_rgb"][k]
+                                                          for k in ("R", "t_mm", "rvec")}}
+    assert validate(v2)["schema_version"] == 2
+    assert new_results("single")["schema_version"] == 2
+
+
+def _set(d, path, value):
+    *head, last = path
+    for k in head:
+        d = d[k]
+    if value is _DELETE:
+        del d[last]
+    else:
+        d[last] = value
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize("path, value, message", [
+    (("schema_version",), 3, "results schema version 3; this tofcal reads versions 1 and 2"),
+    (("schema_version",), 1, "field 'kind' is 'rig', which needs schema_version 2"),
+    (("rig",), _DELETE, "missing field 'rig'"),
+    (("rig",), "left", "field 'rig' must be an object"),
+    (("rig", "reference"), _DELETE, "missing field 'rig.reference'"),
+    (("rig", "reference"), "middle", "field 'rig.reference' must name a camera (left, right, tof), got 'middle'"),
+    (("rig", "cameras"), ["left", "tof"], "field 'rig.cameras' must list each camera once"),
+    (("rig", "cameras"), ["left", "left", "tof"], "field 'rig.cameras' must list each camera once"),
+    (("cameras", "right", "kind"), _DELETE, "missing field 'cameras.right.kind'"),
+    (("cameras", "tof", "kind"), "lidar", "field 'cameras.tof.kind' must be one of color, tof, got 'lidar'"),
+    (("cameras", "right", "extrinsics"), _DELETE, "missing field 'cameras.right.extrinsics'"),
+    (("cameras", "tof", "extrinsics"), [1, 2, 3], "field 'cameras.tof.extrinsics' must be an object"),
+    (("cameras", "tof", "extrinsics", "R"), _DELETE, "missing field 'cameras.tof.extrinsics.R'"),
+    (("cameras", "tof", "extrinsics", "t_mm"), _DELETE, "missing field 'cameras.tof.extrinsics.t_mm'"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0]],
+     "field 'cameras.tof.extrinsics.R' must be 3x3, got shape (2, 3)"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0], [0, 0, 2]],
+     "field 'cameras.tof.extrinsics.R' is not a rotation matrix"),
+    (("cameras", "tof", "extrinsics", "R"), [[1, 0, 0], [0, 1, 0], [0, 0, -1]],
+     "field 'cameras.tof.extrinsics.R' is not a rotation matrix"),
+    (("cameras", "right", "extrinsics", "t_mm"), [1.0, 2.0],
+     "field 'cameras.right.extrinsics.t_mm' must be 3 numbers, got shape (2,)"),
+    (("cameras", "right", "extrinsics", "t_mm"), [1.0, float("nan"), 2.0],
+     "field 'cameras.right.extrinsics.t_mm' must be finite numbers"),
+    (("cameras", "right", "extrinsics", "to"), "tof",
+     "field 'cameras.right.extrinsics.to' must name the reference camera 'left', got 'tof'"),
+    (("cameras", "left", "extrinsics", "t_mm"), [1.0, 0.0, 0.0],
+     "field 'cameras.left.extrinsics' of the reference camera must be the identity"),
+])
+def test_validate_rig_bad_field_one_line(path, value, message):
+    d = rig_results()
+    _set(d, path, value)
+    with pytest.raises(InputError) as e:
+        validate(d, "calib.json")
+    text = str(e.value)
+    assert text.startswith("calib.json: ") and message in text and "\n" not in text, text
+
+
+def test_validate_reference_needs_no_extrinsics():
+    d = rig_results()
+    del d["cameras"]["left"]["extrinsics"]
+    validate(d)
+    del d["rig"]["cameras"]
+    validate(d)
+
+
+def test_validate_v2_stereo_keeps_v1_checks():
+    d = stereo_v1()
+    d["schema_version"] = 2
+    del d["extrinsics"]["tof_to_rgb"]["t_mm"]
+    with pytest.raises(InputError, match=r"missing field 'extrinsics\.tof_to_rgb\.t_mm'"):
+        validate(d)
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["cameras"]["tof"]["kind"] = "depth"
+    with pytest.raises(InputError, match=r"'cameras\.tof\.kind' must be one of color, tof"):
+        validate(d)
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["rig"] = {"reference": "left"}
+    with pytest.raises(InputError, match=r"'rig\.reference' must name a camera \(rgb, tof\)"):
+        validate(d)
+
+
+# --------------------------------------------------------------------------------------
+# rig_view and the depth residuals per ToF camera
+
+def test_rig_view_of_v2_rig_keeps_order_and_fills_nothing_it_has():
+    from tofcal.formats.results import depth_residuals_by_camera, is_rig, rig_view, tof_cameras
+
+    d = rig_results()
+    d["rig"]["cameras"] = ["left", "tof", "right"]  # the camera order is rig.cameras, not the dict's
+    v = rig_view(d)
+    assert v["reference"] == "left" and list(v["cameras"]) == ["left", "tof", "right"]
+    assert {n: c["kind"] for n, c in v["cameras"].items()} == {"left": "color", "tof": "tof", "right": "color"}
+    assert v["cameras"]["right"]["extrinsics"] == d["cameras"]["right"]["extrinsics"]
+    assert v["cameras"]["tof"]["depth_model"]["offset_mm"] == -3.5 and v["cameras"]["tof"]["depth_kind"] == "z"
+    assert "depth_model" not in v["cameras"]["right"]
+    assert is_rig(d) and tof_cameras(d) == ["tof"]
+    assert list(depth_residuals_by_camera(d)) == ["tof"] and len(depth_residuals_by_camera(d)["tof"]) == 2
+    # the reference without stored extrinsics gets the identity
+    del d["cameras"]["left"]["extrinsics"]
+    ext = rig_view(d)["cameras"]["left"]["extrinsics"]
+    np.testing.assert_array_equal(ext["R"], np.eye(3))
+    assert ext["to"] == "left" and ext["t_mm"] == [0.0, 0.0, 0.0]
+    assert "extrinsics" not in d["cameras"]["left"]  # the file itself is untouched
+
+
+def test_rig_view_of_v1_stereo():
+    from tofcal.formats.results import depth_residuals_by_camera, is_rig, rig_view
+
+    d = stereo_v1()
+    v = rig_view(d)
+    assert v["reference"] == "rgb" and list(v["cameras"]) == ["rgb", "tof"]
+    rgb, tof = v["cameras"]["rgb"], v["cameras"]["tof"]
+    assert (rgb["kind"], tof["kind"]) == ("color", "tof")
+    np.testing.assert_array_equal(rgb["extrinsics"]["R"], np.eye(3))
+    pair = d["extrinsics"]["tof_to_rgb"]
+    assert tof["extrinsics"]["to"] == "rgb"
+    np.testing.assert_array_equal(tof["extrinsics"]["R"], pair["R"])
+    assert tof["extrinsics"]["t_mm"] == pair["t_mm"]
+    np.testing.assert_allclose(tof["extrinsics"]["std_rvec_deg"], np.degrees([1e-4, 2e-4, 3e-4]))
+    assert tof["extrinsics"]["std_t_mm"] == [0.1, 0.1, 0.2]
+    assert tof["depth_model"] is d["depth_model"] and tof["depth_kind"] == "z"
+    assert "depth_model" not in rgb
+    assert not is_rig(d)
+    assert depth_residuals_by_camera(d) == {"tof": d["depth_residuals"]}
+    assert "kind" not in d["cameras"]["tof"]  # the file itself is untouched
+
+
+def test_rig_view_of_v1_single_and_of_a_pair_without_extrinsics():
+    from tofcal.formats.results import depth_residuals_by_camera, rig_view
+
+    d = stereo_v1()
+    d["kind"] = "single"
+    del d["cameras"]["rgb"], d["extrinsics"], d["depth_model"], d["depth_kind"], d["depth_residuals"]
+    v = rig_view(d)
+    assert v["reference"] == "tof" and v["cameras"]["tof"]["kind"] == "tof"
+    assert v["cameras"]["tof"]["extrinsics"]["to"] == "tof"
+    assert depth_residuals_by_camera(d) == {}
+    d = stereo_v1()
+    d["kind"] = "single"
+    del d["extrinsics"]
+    v = rig_view(d)
+    assert "extrinsics" in v["cameras"]["rgb"] and "extrinsics" not in v["cameras"]["tof"]
+
+
+def test_rig_view_of_v2_stereo_prefers_the_per_camera_fields():
+    from tofcal.formats.results import rig_view
+
+    d = stereo_v1()
+    d["schema_version"] = 2
+    d["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    R = R_from_rvec([0.0, 0.0, 0.01])
+    d["cameras"]["tof"]["extrinsics"] = {"to": "rgb", "R": R.tolist(), "t_mm": [-25.0, 1.5, 0.3],
+                                         "rvec": [0.0, 0.0, 0.01], "std_rvec_deg": [0.1, 0.1, 0.1],
+                                         "std_t_mm": [0.2, 0.2, 0.2], "std_rotation_deg": 0.1}
+    d["cameras"]["tof"]["depth_model"] = {"kind": "scale_offset", "scale": 1.0, "offset_mm": 7.0}
+    validate(d)
+    tof = rig_view(d)["cameras"]["tof"]
+    assert tof["extrinsics"]["std_rotation_deg"] == 0.1 and tof["depth_model"]["offset_mm"] == 7.0
+
+
+# --------------------------------------------------------------------------------------
+# exports of N cameras
+
+@pytest.fixture
+def fisheye_known(monkeypatch):
+    """The lens model ``fisheye`` (k1..k4) known to tofcal.camera: a no-op once the camera
+    module lists it; until then it is added for the test (the model's projection is not used)."""
+    from tofcal import camera
+
+    if "fisheye" not in camera.LENS_MODELS:
+        monkeypatch.setitem(camera.LENS_MODELS, "fisheye", 4)
+
+
+def _radtan_ok(d: dict) -> dict:
+    """k3 = 0 on the opencv5 cameras (Kalibr's radtan has no k3)."""
+    for cam in d["cameras"].values():
+        if cam["lens_model"] == "opencv5":
+            cam["dist"][4] = 0.0
+    return d
+
+
+def _T_ref(d: dict, name: str) -> np.ndarray:
+    """4x4 X_ref = T X_cam (mm) from the file's extrinsics."""
+    T = np.eye(4)
+    if "extrinsics" in d["cameras"][name]:
+        ext = d["cameras"][name]["extrinsics"]
+        T[:3, :3], T[:3, 3] = ext["R"], ext["t_mm"]
+    return T
+
+
+def _same_rig(back: dict, d: dict, *, tol: float, rtol: float = 0.0) -> None:
+    assert back["kind"] == "rig" and back["rig"]["reference"] == d["rig"]["reference"]
+    assert list(back["cameras"]) == d["rig"]["cameras"]
+    for n, cam in d["cameras"].items():
+        b = back["cameras"][n]
+        assert (b["kind"], b["lens_model"], b["image_size"]) == (cam["kind"], cam["lens_model"], cam["image_size"])
+        np.testing.assert_allclose(b["K"], cam["K"], rtol=rtol, atol=tol)
+        np.testing.assert_allclose(b["dist"], cam["dist"], rtol=rtol, atol=tol)
+        np.testing.assert_allclose(_T_ref(back, n), _T_ref(d, n), rtol=rtol, atol=tol)
+
+
+@pytest.mark.parametrize("fisheye", [False, True])
+def test_kalibr_camchain_of_every_camera(tmp_path, fisheye, fisheye_known):
+    import yaml
+
+    from tofcal.formats import export, load_any
+
+    d = _radtan_ok(rig_results(fisheye=fisheye))
+    validate(d)
+    (p,) = export(d, "kalibr", tmp_path / "camchain.yaml")
+    y = yaml.safe_load(p.read_text())
+    assert sorted(y) == ["cam0", "cam1", "cam2"]
+    assert [y[f"cam{i}"]["rostopic"] for i in range(3)] == ["/left/image_raw", "/right/image_raw", "/tof/image_raw"]
+    assert "T_cn_cnm1" not in y["cam0"]
+    assert y["cam1"]["distortion_model"] == ("equidistant" if fisheye else "radtan")
+    assert y["cam1"]["distortion_coeffs"] == d["cameras"]["right"]["dist"][:4]
+    assert y["cam2"]["intrinsics"] == [210.0, 210.0 * 1.002, 161.5, 119.5] and y["cam2"]["resolution"] == [320, 240]
+    assert y["cam0"]["cam_overlaps"] == [1, 2]
+    # the chain composes back to every camera's extrinsics (metres in the file)
+    T_n_0 = np.eye(4)
+    for i, name in enumerate(["left", "right", "tof"]):
+        if i:
+            T = np.asarray(y[f"cam{i}"]["T_cn_cnm1"], float)
+            T[:3, 3] *= 1000.0
+            T_n_0 = T @ T_n_0
+        np.testing.assert_allclose(np.linalg.inv(T_n_0), _T_ref(d, name), atol=1e-9)
+    back = load_any(p)
+    assert back["source_format"] == "kalibr"
+    _same_rig(back, d, tol=1e-9)
+
+
+def test_kalibr_stereo_export_unchanged_by_rig_code(tmp_path):
+    """A v1 and a v2 stereo file give the same camchain (cam0 = ToF, cam1 = RGB) as before."""
+    from tofcal.formats import export
+
+    d = stereo_v1()
+    d["cameras"]["rgb"]["dist"][4] = 0.0
+    (a,) = export(d, "kalibr", tmp_path / "a.yaml")
+    v2 = copy.deepcopy(d)
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    (b,) = export(v2, "kalibr", tmp_path / "b.yaml")
+    assert a.read_text() == b.read_text()
+    assert a.read_text().startswith("cam0:\n  cam_overlaps: [1]\n") and "/tof/image_raw" in a.read_text().split("cam1")[0]
+
+
+def test_mrcal_model_per_camera_read_by_mrcal(tmp_path):
+    import mrcal
+
+    from tofcal.formats import export, load_any
+    from tofcal.formats.mrcal_io import read_rig
+    from tofcal.geometry import invert
+
+    d = rig_results()
+    paths = export(d, "mrcal", tmp_path / "rig.cameramodel")
+    assert [p.name for p in paths] == ["rig_left.cameramodel", "rig_right.cameramodel", "rig_tof.cameramodel"]
+    X_ref = np.array([[100.0, -50.0, 1200.0], [-300.0, 80.0, 900.0]])
+    for p, name in zip(paths, ["left", "right", "tof"]):
+        m = mrcal.cameramodel(str(p))
+        assert m.intrinsics()[0] == "LENSMODEL_OPENCV5" and tuple(m.imagersize()) == tuple(d["cameras"][name]["image_size"])
+        # mrcal's rt_cam_ref maps reference points into the camera, in metres
+        T = _T_ref(d, name)
+        R_cam_ref, t_cam_ref = invert(T[:3, :3], T[:3, 3])
+        got = mrcal.transform_point_rt(m.rt_cam_ref(), X_ref / 1000.0) * 1000.0
+        np.testing.assert_allclose(got, X_ref @ R_cam_ref.T + t_cam_ref, atol=1e-6)
+        back = load_any(p)
+        assert list(back["cameras"]) == [name] and back["cameras"][name]["kind"] == d["cameras"][name]["kind"]
+    _same_rig(read_rig(paths), d, tol=1e-8, rtol=1e-9)
+
+
+def test_mrcal_refuses_a_fisheye_camera_in_one_line(tmp_path, fisheye_known):
+    from tofcal.formats import export
+
+    d = rig_results(fisheye=True)
+    with pytest.raises(InputError) as e:
+        export(d, "mrcal", tmp_path / "rig.cameramodel")
+    assert "camera 'right'" in str(e.value) and "Kannala-Brandt" in str(e.value) and "\n" not in str(e.value)
+    assert not list(tmp_path.iterdir())
+    (p,) = export(d, "mrcal", tmp_path / "tof.cameramodel", camera="tof")  # the others still export
+    assert p.exists()
+
+
+def test_opencv_files_per_camera_and_per_pair(tmp_path):
+    import cv2
+
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    paths = export(d, "opencv", tmp_path / "o.yaml")
+    assert [p.name for p in paths] == ["o_left.yaml", "o_right.yaml", "o_tof.yaml", "o_left_right.yaml",
+                                       "o_left_tof.yaml"]
+    X_left = np.array([[100.0, -50.0, 1200.0]])
+    for other in ("right", "tof"):
+        fs = cv2.FileStorage(str(tmp_path / f"o_left_{other}.yaml"), cv2.FILE_STORAGE_READ)
+        R, T = fs.getNode("R").mat(), fs.getNode("T").mat().ravel()
+        assert (fs.getNode("camera_1_name").string(), fs.getNode("camera_2_name").string()) == ("left", other)
+        fs.release()
+        # stereoCalibrate's convention: X_2 = R X_1 + T, camera 1 = the reference
+        Tr = _T_ref(d, other)
+        X_other = (X_left - Tr[:3, 3]) @ Tr[:3, :3]
+        np.testing.assert_allclose(X_left @ R.T + T, X_other, atol=1e-9)
+        back = load_any(tmp_path / f"o_left_{other}.yaml")
+        assert back["kind"] == "rig" and list(back["cameras"]) == ["left", other]
+        sub = {**d, "rig": {"reference": "left", "cameras": ["left", other]},
+               "cameras": {n: d["cameras"][n] for n in ("left", other)}}
+        _same_rig(back, sub, tol=1e-12)
+    for name in ("left", "right", "tof"):
+        back = load_any(tmp_path / f"o_{name}.yaml")
+        cam = back["cameras"][name]
+        assert cam["kind"] == d["cameras"][name]["kind"] and cam["K"] == d["cameras"][name]["K"]
+        assert cam["dist"] == d["cameras"][name]["dist"] and cam["rms_px"] == d["cameras"][name]["rms_px"]
+    (one,) = export(d, "opencv", tmp_path / "solo.yaml", camera="right")
+    assert load_any(one)["cameras"]["right"]["K"] == d["cameras"]["right"]["K"]
+
+
+def test_opencv_and_ros_fisheye_camera(tmp_path, fisheye_known):
+    import yaml
+
+    from tofcal.formats import export, load_any
+
+    d = rig_results(fisheye=True)
+    export(d, "opencv", tmp_path / "o.yaml")
+    back = load_any(tmp_path / "o_right.yaml")["cameras"]["right"]
+    assert back["lens_model"] == "fisheye" and back["dist"] == d["cameras"]["right"]["dist"]
+    pair = load_any(tmp_path / "o_left_right.yaml")["cameras"]["right"]
+    assert pair["lens_model"] == "fisheye" and pair["dist"] == d["cameras"]["right"]["dist"]
+    paths = export(d, "ros", tmp_path / "r.yaml")
+    assert [p.name for p in paths] == ["r_left.yaml", "r_right.yaml", "r_tof.yaml"]
+    y = {n: yaml.safe_load((tmp_path / f"r_{n}.yaml").read_text()) for n in ("left", "right", "tof")}
+    assert [y[n]["distortion_model"] for n in y] == ["plumb_bob", "equidistant", "plumb_bob"]
+    assert y["right"]["distortion_coefficients"]["data"] == d["cameras"]["right"]["dist"]
+    for n in y:
+        b = load_any(tmp_path / f"r_{n}.yaml")["cameras"][n]
+        assert b["kind"] == d["cameras"][n]["kind"] and b["lens_model"] == d["cameras"][n]["lens_model"]
+        assert b["K"] == d["cameras"][n]["K"] and b["dist"] == d["cameras"][n]["dist"]
+    with pytest.raises(InputError, match="--rectify needs a stereo calibration"):
+        export(d, "ros", tmp_path / "x.yaml", rectify=True)
+
+
+def test_matlab_per_camera_and_pairs(tmp_path, fisheye_known):
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    paths = export(d, "matlab", tmp_path / "m.mat")
+    assert [p.name for p in paths] == ["m_left.mat", "m_right.mat", "m_tof.mat", "m_left_right.mat", "m_left_tof.mat"]
+    back = load_any(tmp_path / "m_left_tof.mat")
+    sub = {**d, "rig": {"reference": "left", "cameras": ["left", "tof"]},
+           "cameras": {n: d["cameras"][n] for n in ("left", "tof")}}
+    _same_rig(back, sub, tol=1e-9)
+    assert load_any(tmp_path / "m_right.mat")["cameras"]["right"]["kind"] == "color"
+    with pytest.raises(InputError, match="camera 'right': MATLAB has no Kannala-Brandt"):
+        export(rig_results(fisheye=True), "matlab", tmp_path / "f.mat")
+    assert not list(tmp_path.glob("f*"))
+
+
+def test_json_export_of_one_rig_camera(tmp_path):
+    from tofcal.formats import export, load_any
+
+    d = rig_results()
+    (p,) = export(d, "json", tmp_path / "all.json")
+    back = load_any(p)
+    assert back["kind"] == "rig" and back["cameras"] == d["cameras"]
+    (p,) = export(d, "json", tmp_path / "tof.json", camera="tof")
+    sub = load_any(p)
+    assert sub["kind"] == "single" and list(sub["cameras"]) == ["tof"] and "rig" not in sub
+    assert list(sub["depth_residuals"]) == ["tof"] and "extrinsics" not in sub["cameras"]["tof"]
+
+
+def test_export_cli_rig_camera_choice_names_and_rollback(tmp_path, run_cli, monkeypatch):
+    from tofcal.formats import export
+    from tofcal.formats.results import write_results
+
+    calib = write_results(tmp_path / "rig.json", _radtan_ok(rig_results()))
+    code, _, err = run_cli("export", calib, "--format", "ros", "-o", tmp_path / "r.yaml", "--camera", "tof")
+    assert code == 0 and [line[6:] for line in err.splitlines() if line.startswith("Wrote ")] == [str(tmp_path / "r.yaml")]
+    code, _, err = run_cli("export", calib, "--format", "kalibr", "-o", tmp_path / "k.yaml", "--camera", "all")
+    assert code == 0 and (tmp_path / "k.yaml").read_text().count("rostopic") == 3
+    code, _, err = run_cli("export", calib, "--format", "opencv", "-o", tmp_path / "o.yaml", "--camera", "rgb")
+    assert code == 2 and "unknown camera 'rgb'; known: left, right, tof, both, all" in err
+    # a later file failing leaves none of this export behind
+    import tofcal.formats.results as res
+
+    real, calls = res.write_text_atomic, []
+
+    def fail_third(path, text, **kw):
+        calls.append(Path(path).name)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real(path, text, **kw)
+
+    monkeypatch.setattr(res, "write_text_atomic", fail_third)
+    with pytest.raises(OSError):
+        export(rig_results(), "opencv", tmp_path / "x.yaml")
+    assert calls == ["x_left.yaml", "x_right.yaml", "x_tof.yaml"] and not list(tmp_path.glob("x*"))
+
+
+def test_all_is_both_for_a_stereo_file_and_overlaps_follow_the_views(tmp_path):
+    import yaml
+
+    from tofcal.formats import export
+
+    d = stereo_v1()
+    a = export(d, "opencv", tmp_path / "a.yaml", camera="both")
+    b = export(d, "opencv", tmp_path / "b.yaml", camera="all")
+    assert [p.name[1:] for p in a] == [p.name[1:] for p in b]
+    assert [p.read_text() for p in a] == [p.read_text() for p in b]
+    r = _radtan_ok(rig_results())
+    r["views"][0]["cameras"] = ["left", "tof"]
+    r["views"][1]["cameras"] = ["left", "right"]
+    (p,) = export(r, "kalibr", tmp_path / "k.yaml")
+    y = yaml.safe_load(p.read_text())
+    assert [y[f"cam{i}"]["cam_overlaps"] for i in range(3)] == [[1, 2], [0], [0]]
