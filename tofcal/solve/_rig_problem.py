@@ -224,7 +224,7 @@ class DepthObs:
             c.update(pix=self.pix, key=key, xy=np.empty((len(self.pix), 2)), done=np.zeros(len(self.pix), bool))
         todo = idx[~c["done"][idx]]
         if len(todo):
-            c["xy"][todo] = K.undistort(self.pix[todo], intr, **_lens_kw(lens_model))
+            c["xy"][todo] = K.undistort(self.pix[todo], intr, lens_model=lens_model)
             c["done"][todo] = True
         return c["xy"][idx]
 
@@ -268,11 +268,6 @@ class Data:
 #: Residuals alone (no Jacobian) are computed RESIDUAL_CHUNK_ROWS at a time.
 CHUNK_ROWS = 4096
 RESIDUAL_CHUNK_ROWS = 4 * CHUNK_ROWS
-
-
-def _lens_kw(lens_model: str) -> dict:
-    """The kernels' lens-model keyword (the OpenCV models are the kernels' default)."""
-    return {} if lens_model.startswith("opencv") else {"lens_model": lens_model}
 
 
 def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -361,7 +356,7 @@ def _reproj_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, w
     R_c, t_c = st.R_ref_cam[ci], st.t_ref_cam_mm[ci]
     RXb = _rot_apply(st.R_ref_board[vi], o.X[idx])
     a = RXb + st.t_ref_board_mm[vi] - t_c
-    uv, dP, dI = K.project(a @ R_c, st.intr[ci], jac=jac, **_lens_kw(data.lens_models[ci]))  # a @ R = R^T a
+    uv, dP, dI = K.project(a @ R_c, st.intr[ci], jac=jac, lens_model=data.lens_models[ci])  # a @ R = R^T a
     wt = wv[vi][:, None]
     r = (wt * (uv - o.uv[idx])).ravel()
     rows = row0 + (2 * idx[:, None] + np.arange(2)).ravel()
@@ -388,7 +383,7 @@ def _depth_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, wv
     intr = st.intr[ci]
     R_c, t_c = st.R_ref_cam[ci], st.t_ref_cam_mm[ci]
     vi = o.vi[idx]
-    xy, dxy = K.unproject(o.pix[idx], intr, jac=jac, xy=o.undistorted(intr, idx, lens), **_lens_kw(lens))
+    xy, dxy = K.unproject(o.pix[idx], intr, jac=jac, xy=o.undistorted(intr, idx, lens), lens_model=lens)
     ray = np.column_stack([xy, np.ones(len(xy))])
     n = st.R_ref_board[vi][:, :, 2]
     a = st.t_ref_board_mm[vi] - t_c
