@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 import re
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -236,49 +236,160 @@ def _visible(points_cam: np.ndarray, camera: CameraModel, r_max: float, margin: 
     return _inside(project_points(points_cam, camera), camera.image_size, margin)
 
 
-def sample_poses(cfg: SynthConfig, rig: Rig, *, max_tries: int = 20000) -> list[Pose]:
-    """``cfg.n_views`` board poses that keep the pattern inside both images.
+@dataclass(frozen=True)
+class RigCamera:
+    """One camera of a synthetic rig and its pose in the rig's reference frame.
 
-    Distance uniform over :func:`distance_range_mm`, tilt uniform in [0, max_tilt] about a
-    uniformly random in-plane axis, roll uniform in [-max_roll, max_roll]; the board-centre
-    image position is stratified over a 3x3 grid of RGB image cells so the set covers the
-    image. Poses that put any point of the printed pattern within ``border_margin_px`` of
-    a border of either image, behind a camera, or beyond the grazing limit are redrawn.
+    X_ref = R_ref_cam @ X_cam + t_ref_cam_mm (docs/conventions.md); the reference camera
+    has R = I, t = 0. ``kind`` is ``"color"`` or ``"tof"``.
+    """
+
+    name: str
+    kind: str
+    model: CameraModel
+    R_ref_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_ref_cam_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("color", "tof"):
+            raise InputError(f"synth: camera {self.name!r}: kind must be 'color' or 'tof', got {self.kind!r}")
+        R = np.asarray(self.R_ref_cam, dtype=float).reshape(3, 3)
+        t = np.asarray(self.t_ref_cam_mm, dtype=float).reshape(3)
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0:
+            raise InputError(f"synth: camera {self.name!r}: R_ref_cam is not a rotation")
+        object.__setattr__(self, "R_ref_cam", R)
+        object.__setattr__(self, "t_ref_cam_mm", t)
+
+    @property
+    def is_reference_frame(self) -> bool:
+        """True when the camera frame is the reference frame (R = I, t = 0 exactly)."""
+        return bool(np.array_equal(self.R_ref_cam, np.eye(3)) and not np.any(self.t_ref_cam_mm))
+
+
+@dataclass(frozen=True)
+class ViewPlan:
+    """What one view must show.
+
+    anchor : the camera whose image the board centre is drawn in; the distance, tilt, roll
+        and incidence limits are measured from it.
+    must_see : cameras that must see the whole printed pattern (``border_margin_px`` inside).
+    must_miss : cameras that must clearly miss it (an inner corner ``border_margin_px``
+        outside the image, behind the camera or beyond its field).
+    stratified : draw the board-centre pixel stratified over a 3x3 grid of the anchor's
+        image cells (else uniformly over the image).
+    Any other camera either sees the whole pattern or clearly misses it; a pose that leaves
+    one in between is redrawn, so ``visible`` never hides a nearly complete board.
+    """
+
+    anchor: str
+    must_see: tuple[str, ...]
+    must_miss: tuple[str, ...] = ()
+    stratified: bool = True
+    role: str = "all"
+
+
+@dataclass(frozen=True)
+class RigPose:
+    """One board pose of an N-camera rig: X_ref = R_ref_board @ X_board + t_ref_board_mm.
+
+    distance_mm, tilt_deg, roll_deg, incidence_deg are measured from the plan's anchor
+    camera; ``visible`` lists the cameras (rig order) that see the whole printed pattern.
+    """
+
+    R_ref_board: np.ndarray
+    t_ref_board_mm: np.ndarray
+    anchor: str
+    distance_mm: float
+    tilt_deg: float
+    roll_deg: float
+    incidence_deg: float
+    visible: tuple[str, ...]
+    role: str = "all"
+
+
+def _coverage(outline_cam: np.ndarray, inner_cam: np.ndarray, camera: CameraModel, r_max: float,
+              margin: float) -> str:
+    """"full" (the pattern outline is ``margin`` inside the image), "out" (an inner corner is
+    ``margin`` outside it, behind the camera or beyond its field) or "edge" (neither)."""
+    from .geometry import project_points
+
+    if _visible(outline_cam, camera, r_max, margin):
+        return "full"
+    if np.any(inner_cam[:, 2] <= 1.0):
+        return "out"
+    if np.any(np.linalg.norm(inner_cam[:, :2] / inner_cam[:, 2:3], axis=1) > r_max):
+        return "out"
+    px = project_points(inner_cam, camera)
+    w, h = camera.image_size
+    outside = ((px[:, 0] < -margin) | (px[:, 0] > w - 1 + margin)
+               | (px[:, 1] < -margin) | (px[:, 1] > h - 1 + margin))
+    return "out" if outside.any() else "edge"
+
+
+def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: list[ViewPlan], *,
+                     max_tries: int = 20000) -> list[RigPose]:
+    """One board pose per plan, in the reference frame of ``cameras``.
+
+    For each view the board-centre distance from the plan's anchor camera is uniform over
+    :func:`distance_range_mm`, the tilt away from facing the anchor uniform in [0, max_tilt]
+    about a uniformly random in-plane axis, the roll uniform in [-max_roll, max_roll]; the
+    board-centre pixel of the anchor's image is stratified over a 3x3 grid of image cells
+    (per anchor) or uniform. Poses whose line of sight meets the board beyond
+    ``max_incidence_deg``, whose plate reaches the wall or lies behind any camera, or that
+    break the plan (:class:`ViewPlan`) are redrawn. InputError after ``max_tries`` draws.
     """
     from scipy.spatial.transform import Rotation
 
-    from .geometry import invert, transform, undistort_pixels
+    from .geometry import compose, invert, transform, undistort_pixels
 
+    for plan in plans:
+        for name in (plan.anchor, *plan.must_see, *plan.must_miss):
+            if name not in cameras:
+                raise InputError(f"synth: view plan names camera {name!r}; the rig has {', '.join(cameras)}")
     board = cfg.board_obj
     near, far = distance_range_mm(cfg)
     z_wall = wall_distance_mm(cfg)
     rng = np.random.default_rng([cfg.seed, 1])
     outline = _outline_samples(board)
+    inner = board.object_points()
     plate = board.outline_mm()
     centre = np.array([*board.centre_mm, 0.0])
-    R_tof_rgb, t_tof_rgb = invert(rig.R_rgb_tof, rig.t_rgb_tof_mm)
-    r_rgb, r_tof = _max_field_radius(rig.rgb), _max_field_radius(rig.tof)
-    w, h = rig.rgb.image_size
+    to_cam = {n: invert(c.R_ref_cam, c.t_ref_cam_mm) for n, c in cameras.items()}
+    r_max = {n: _max_field_radius(c.model) for n, c in cameras.items()}
     cells = [(i, j) for i in range(3) for j in range(3)]
-    order: list[tuple[int, int]] = []
-    poses: list[Pose] = []
+    orders: dict[str, list[tuple[int, int]]] = {}
+    poses: list[RigPose] = []
     tries = 0
-    while len(poses) < cfg.n_views:
-        if not order:
-            order = [cells[k] for k in rng.permutation(len(cells))]
-        ci, cj = order[-1]
+    while len(poses) < len(plans):
+        plan = plans[len(poses)]
+        anchor = cameras[plan.anchor]
+        order = orders.setdefault(plan.anchor, [])
+        if plan.stratified:
+            if not order:
+                order.extend(cells[k] for k in rng.permutation(len(cells)))
+            ci, cj = order[-1]
         tries += 1
         if tries > max_tries:
+            if len(cameras) == 2 and not plan.must_miss:
+                where = "inside both images"
+            else:
+                where = (f"(view {len(poses)}: seen by {', '.join(plan.must_see)}"
+                         + (f", missed by {', '.join(plan.must_miss)}" if plan.must_miss else "") + ")")
             raise InputError(
-                f"synth: could not place {cfg.n_views} views of {board.spec} inside both images "
+                f"synth: could not place {len(plans)} views of {board.spec} {where} "
                 f"at {near:.0f}-{far:.0f} mm (placed {len(poses)}); try a larger distance range")
         d = rng.uniform(near, far)
         tilt = rng.uniform(0.0, cfg.max_tilt_deg)
         phi = rng.uniform(0.0, 2 * np.pi)
         roll = rng.uniform(-cfg.max_roll_deg, cfg.max_roll_deg)
-        u = (ci + rng.uniform()) / 3 * (w - 1)
-        v = (cj + rng.uniform()) / 3 * (h - 1)
-        ray = np.append(undistort_pixels(np.array([[u, v]]), rig.rgb)[0], 1.0)
+        w, h = anchor.model.image_size
+        if plan.stratified:
+            u = (ci + rng.uniform()) / 3 * (w - 1)
+            v = (cj + rng.uniform()) / 3 * (h - 1)
+        else:
+            u = rng.uniform() * (w - 1)
+            v = rng.uniform() * (h - 1)
+        ray = np.append(undistort_pixels(np.array([[u, v]]), anchor.model)[0], 1.0)
         C = d * ray / np.linalg.norm(ray)
         R = (Rotation.from_rotvec(np.radians(tilt) * np.array([np.cos(phi), np.sin(phi), 0.0]))
              * Rotation.from_rotvec([0.0, 0.0, np.radians(roll)])).as_matrix()
@@ -287,20 +398,61 @@ def sample_poses(cfg: SynthConfig, rig: Rig, *, max_tries: int = 20000) -> list[
         incidence = float(np.degrees(np.arccos(np.clip(n @ C / np.linalg.norm(C), -1, 1))))
         if incidence > cfg.max_incidence_deg:
             continue
-        pts_rgb = transform(R, t, outline)
-        plate_rgb = transform(R, t, plate)
-        if np.any(plate_rgb[:, 2] >= z_wall - 50.0):
+        if anchor.is_reference_frame:
+            R_ref, t_ref = R, t
+        else:
+            R_ref, t_ref = compose(anchor.R_ref_cam, anchor.t_ref_cam_mm, R, t)
+        pts_ref = transform(R_ref, t_ref, outline)
+        plate_ref = transform(R_ref, t_ref, plate)
+        if np.any(plate_ref[:, 2] >= z_wall - 50.0):
             continue
-        if not _visible(pts_rgb, rig.rgb, r_rgb, cfg.border_margin_px):
+        ok, visible = True, []
+        for name, cam in cameras.items():
+            ref = cam.is_reference_frame
+            pts = pts_ref if ref else transform(*to_cam[name], pts_ref)
+            if name in plan.must_see:
+                state = "full" if _visible(pts, cam.model, r_max[name], cfg.border_margin_px) else "edge"
+            else:
+                inner_cam = transform(R_ref, t_ref, inner) if ref else \
+                    transform(*to_cam[name], transform(R_ref, t_ref, inner))
+                state = _coverage(pts, inner_cam, cam.model, r_max[name], cfg.border_margin_px)
+            plate_cam = plate_ref if ref else transform(*to_cam[name], plate_ref)
+            if (state == "edge" or (name in plan.must_see and state != "full")
+                    or (name in plan.must_miss and state != "out") or np.any(plate_cam[:, 2] <= 1.0)):
+                ok = False
+                break
+            if state == "full":
+                visible.append(name)
+        if not ok:
             continue
-        if not _visible(transform(R_tof_rgb, t_tof_rgb, pts_rgb), rig.tof, r_tof, cfg.border_margin_px):
-            continue
-        if np.any(transform(R_tof_rgb, t_tof_rgb, plate_rgb)[:, 2] <= 1.0) or np.any(plate_rgb[:, 2] <= 1.0):
-            continue
-        order.pop()
-        poses.append(Pose(R, t, float(np.linalg.norm(C)), float(np.degrees(np.arccos(np.clip(n[2], -1, 1)))),
-                          float(roll), incidence))
+        if plan.stratified:
+            order.pop()
+        poses.append(RigPose(R_ref, t_ref, plan.anchor, float(np.linalg.norm(C)),
+                             float(np.degrees(np.arccos(np.clip(n[2], -1, 1)))), float(roll), incidence,
+                             tuple(visible), plan.role))
     return poses
+
+
+def pair_cameras(rig: Rig) -> dict[str, RigCamera]:
+    """The two cameras of the RGB-ToF pair rig: ``rgb`` (the reference) and ``tof``."""
+    return {"rgb": RigCamera("rgb", "color", rig.rgb),
+            "tof": RigCamera("tof", "tof", rig.tof, rig.R_rgb_tof, rig.t_rgb_tof_mm)}
+
+
+def sample_poses(cfg: SynthConfig, rig: Rig, *, max_tries: int = 20000) -> list[Pose]:
+    """``cfg.n_views`` board poses that keep the pattern inside both images.
+
+    Distance uniform over :func:`distance_range_mm`, tilt uniform in [0, max_tilt] about a
+    uniformly random in-plane axis, roll uniform in [-max_roll, max_roll]; the board-centre
+    image position is stratified over a 3x3 grid of RGB image cells so the set covers the
+    image. Poses that put any point of the printed pattern within ``border_margin_px`` of
+    a border of either image, behind a camera, or beyond the grazing limit are redrawn.
+    This is :func:`sample_rig_poses` with both cameras in every view, anchored at the RGB
+    camera.
+    """
+    plans = [ViewPlan("rgb", ("rgb", "tof"))] * cfg.n_views
+    return [Pose(p.R_ref_board, p.t_ref_board_mm, p.distance_mm, p.tilt_deg, p.roll_deg, p.incidence_deg)
+            for p in sample_rig_poses(cfg, pair_cameras(rig), plans, max_tries=max_tries)]
 
 
 # --- sub-sample rays (cached per camera) -----------------------------------------------
@@ -421,13 +573,38 @@ def _albedo(board: Board, bx: np.ndarray, by: np.ndarray, *, white: float, black
     return np.full(bx.shape, plate)
 
 
+def _board_in_camera(R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray, R_ref_board: np.ndarray,
+                     t_ref_board_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(R_cam_ref, t_cam_ref, R_cam_board, t_cam_board) from the camera and board poses in
+    the reference frame (the board pose is passed through as is for the reference camera)."""
+    from .geometry import compose, invert
+
+    R_cam_ref, t_cam_ref = invert(R_ref_cam, t_ref_cam_mm)
+    if np.array_equal(R_ref_cam, np.eye(3)) and not np.any(t_ref_cam_mm):
+        return R_cam_ref, t_cam_ref, np.asarray(R_ref_board, float), np.asarray(t_ref_board_mm, float)
+    R, t = compose(R_cam_ref, t_cam_ref, R_ref_board, t_ref_board_mm)
+    return R_cam_ref, t_cam_ref, R, t
+
+
 def render_rgb(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator | None) -> np.ndarray:
     """(h, w, 3) uint8 BGR image of the board at ``pose`` (rng None: no noise)."""
+    return render_color(rig.rgb, np.eye(3), np.zeros(3), pose.R_rgb_board, pose.t_rgb_board_mm, cfg, rng)
+
+
+def render_color(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
+                 R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig,
+                 rng: np.random.Generator | None) -> np.ndarray:
+    """(h, w, 3) uint8 BGR image a colour camera takes of the board (rng None: no noise).
+
+    camera : the true model; R_ref_cam, t_ref_cam_mm : its pose in the reference frame
+    (X_ref = R X_cam + t); R_ref_board, t_ref_board_mm : the board pose in that frame. The
+    light and the wall are fixed in the reference frame (docs/synth.md).
+    """
     board = cfg.board_obj
-    xs, ys = subsample_rays(rig.rgb, cfg.supersample)
-    w, h = rig.rgb.image_size
-    R, t = pose.R_rgb_board, pose.t_rgb_board_mm
-    n_front = -R[:, 2]
+    xs, ys = subsample_rays(camera, cfg.supersample)
+    w, h = camera.image_size
+    _, _, R, t = _board_in_camera(R_ref_cam, t_ref_cam_mm, R_ref_board, t_ref_board_mm)
+    n_front = -np.asarray(R_ref_board, float)[:, 2]
     shade_board = 0.6 + 0.4 * max(float(n_front @ _LIGHT_DIR), 0.0)
     shade_wall = 0.6 + 0.4 * max(float(-_LIGHT_DIR[2]), 0.0)
     board_rad = np.zeros((h, w))
@@ -444,7 +621,7 @@ def render_rgb(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator 
             wall_cov[r0:r1, cols] = 1.0 - hit.mean(axis=0)
     gain = cfg.rgb_white_dn / _RGB_ALBEDO["white"]
     img = (gain * shade_board * board_rad)[:, :, None] + (gain * shade_wall * wall_cov)[:, :, None] * _WALL_BGR
-    img *= _vignette(rig.rgb.image_size, cfg.rgb_vignetting)[:, :, None]
+    img *= _vignette(camera.image_size, cfg.rgb_vignetting)[:, :, None]
     img = _blur(img, cfg.rgb_blur_px)
     if rng is not None:
         sigma = np.sqrt(cfg.rgb_shot_gain * np.clip(img, 0, None) + cfg.rgb_read_noise_dn ** 2)
@@ -460,21 +637,32 @@ def _plane_in(R_c_w: np.ndarray, t_c_w: np.ndarray, n_w: np.ndarray, c_w: float)
 
 def render_tof(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator | None,
                hot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) of the board at ``pose``.
+    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) of the board at ``pose``:
+    :func:`render_tof_camera` for the pair rig's ToF camera."""
+    return render_tof_camera(rig.tof, rig.R_rgb_tof, rig.t_rgb_tof_mm, pose.R_rgb_board, pose.t_rgb_board_mm,
+                             cfg, rng, hot, depth_model=rig.depth_model)
 
-    Amplitude per sub-sample: ir_white_counts * reflectance * cos(incidence) * (near / range)^2;
-    depth per pixel: the amplitude-weighted mean of the sub-sample depths (mixed pixels),
-    then ``rig.depth_model.measured_from_true``, noise sigma = depth_noise_k / sqrt(A) and
+
+def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
+                      R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig,
+                      rng: np.random.Generator | None,
+                      hot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *,
+                      depth_model: DepthModel) -> tuple[np.ndarray, np.ndarray]:
+    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) a ToF camera measures.
+
+    camera, R_ref_cam, t_ref_cam_mm : its true model and pose in the reference frame;
+    R_ref_board, t_ref_board_mm : the board pose there (the wall is the plane z =
+    :func:`wall_distance_mm` of the reference frame). Amplitude per sub-sample:
+    ir_white_counts * reflectance * cos(incidence) * (near / range)^2; depth per pixel: the
+    amplitude-weighted mean of the sub-sample depths (mixed pixels, ``cfg.depth_kind``),
+    then ``depth_model.measured_from_true``, noise sigma = depth_noise_k / sqrt(A) and
     invalid (0) where the amplitude is below depth_min_amplitude or dropped out.
     ``hot``: (rows, cols, values) of hot pixels; rng None: no noise and no hot pixels.
     """
-    from .geometry import compose, invert
-
     board = cfg.board_obj
-    xs, ys = subsample_rays(rig.tof, cfg.tof_supersample)
-    w, h = rig.tof.image_size
-    R_tof_rgb, t_tof_rgb = invert(rig.R_rgb_tof, rig.t_rgb_tof_mm)
-    R, t = compose(R_tof_rgb, t_tof_rgb, pose.R_rgb_board, pose.t_rgb_board_mm)
+    xs, ys = subsample_rays(camera, cfg.tof_supersample)
+    w, h = camera.image_size
+    R_tof_rgb, t_tof_rgb, R, t = _board_in_camera(R_ref_cam, t_ref_cam_mm, R_ref_board, t_ref_board_mm)
     n_wall, c_wall = _plane_in(R_tof_rgb, t_tof_rgb, np.array([0.0, 0.0, 1.0]), wall_distance_mm(cfg))
     near = distance_range_mm(cfg)[0]
     n_board = R[:, 2]
@@ -504,10 +692,10 @@ def render_tof(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator 
         d = s if cfg.depth_kind == "z" else s * norm
         amp[r0:r1] = a.mean(axis=0)
         amp_depth[r0:r1] = (a * d).mean(axis=0)
-    vig = _vignette(rig.tof.image_size, cfg.tof_vignetting)
+    vig = _vignette(camera.image_size, cfg.tof_vignetting)
     amp, amp_depth = _blur(amp * vig, cfg.tof_blur_px), _blur(amp_depth * vig, cfg.tof_blur_px)
     depth_true = amp_depth / amp
-    depth = rig.depth_model.measured_from_true(depth_true)
+    depth = depth_model.measured_from_true(depth_true)
     if rng is not None:
         amp_n = amp + rng.standard_normal(amp.shape) * np.sqrt(cfg.ir_shot_gain * amp + cfg.ir_read_noise ** 2)
         depth = depth + rng.standard_normal(amp.shape) * cfg.depth_noise_k / np.sqrt(np.clip(amp, 1.0, None))
@@ -522,10 +710,15 @@ def render_tof(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator 
     return ir, depth
 
 
-def hot_pixels(cfg: SynthConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rows, cols, values) of the ToF sensor's hot pixels: fixed for the sensor (all views)."""
-    w, h = cfg.tof_size
-    rng = np.random.default_rng([cfg.seed, 2])
+def hot_pixels(cfg: SynthConfig, *, size: tuple[int, int] | None = None,
+               index: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of a ToF sensor's hot pixels: fixed for the sensor (all views).
+
+    size : the sensor's (w, h), default ``cfg.tof_size``; index : which ToF camera of the
+    rig (0 draws from (seed, 2), camera k > 0 from (seed, 2, k)).
+    """
+    w, h = cfg.tof_size if size is None else size
+    rng = np.random.default_rng([cfg.seed, 2] if index == 0 else [cfg.seed, 2, index])
     n = int(round(cfg.ir_hot_fraction * w * h))
     idx = rng.choice(w * h, size=n, replace=False)
     return idx // w, idx % w, rng.uniform(*cfg.ir_hot_counts, size=n)
