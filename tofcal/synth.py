@@ -273,8 +273,8 @@ class ViewPlan:
     anchor : the camera whose image the board centre is drawn in; the distance, tilt, roll
         and incidence limits are measured from it.
     must_see : cameras that must see the whole printed pattern (``border_margin_px`` inside).
-    must_miss : cameras that must clearly miss it (an inner corner ``border_margin_px``
-        outside the image, behind the camera or beyond its field).
+    must_miss : cameras that must miss it (an inner corner at least 1 px outside the image's
+        edge, behind the camera or beyond its field: no detector finds the whole board).
     stratified : draw the board-centre pixel stratified over a 3x3 grid of the anchor's
         image cells (else uniformly over the image).
     Any other camera either sees the whole pattern or clearly misses it; a pose that leaves
@@ -307,10 +307,14 @@ class RigPose:
     role: str = "all"
 
 
+_MISS_PX = 1.0  # an inner corner this far outside the image edge: no detector finds the whole board
+
+
 def _coverage(outline_cam: np.ndarray, inner_cam: np.ndarray, camera: CameraModel, r_max: float,
               margin: float) -> str:
-    """"full" (the pattern outline is ``margin`` inside the image), "out" (an inner corner is
-    ``margin`` outside it, behind the camera or beyond its field) or "edge" (neither)."""
+    """"full" (the pattern outline is ``margin`` px inside the image), "out" (an inner corner
+    lies at least 1 px outside the image's edge, behind the camera or beyond its field) or
+    "edge" (neither)."""
     from .geometry import project_points
 
     if _visible(outline_cam, camera, r_max, margin):
@@ -321,8 +325,8 @@ def _coverage(outline_cam: np.ndarray, inner_cam: np.ndarray, camera: CameraMode
         return "out"
     px = project_points(inner_cam, camera)
     w, h = camera.image_size
-    outside = ((px[:, 0] < -margin) | (px[:, 0] > w - 1 + margin)
-               | (px[:, 1] < -margin) | (px[:, 1] > h - 1 + margin))
+    lo = -0.5 - _MISS_PX
+    outside = ((px[:, 0] < lo) | (px[:, 0] > w - 1 - lo) | (px[:, 1] < lo) | (px[:, 1] > h - 1 - lo))
     return "out" if outside.any() else "edge"
 
 
@@ -375,9 +379,11 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
             else:
                 where = (f"(view {len(poses)}: seen by {', '.join(plan.must_see)}"
                          + (f", missed by {', '.join(plan.must_miss)}" if plan.must_miss else "") + ")")
+            hint = ("a larger image scale or a smaller border margin" if plan.must_miss
+                    else "a larger distance range")
             raise InputError(
                 f"synth: could not place {len(plans)} views of {board.spec} {where} "
-                f"at {near:.0f}-{far:.0f} mm (placed {len(poses)}); try a larger distance range")
+                f"at {near:.0f}-{far:.0f} mm (placed {len(poses)}); try {hint}")
         d = rng.uniform(near, far)
         tilt = rng.uniform(0.0, cfg.max_tilt_deg)
         phi = rng.uniform(0.0, 2 * np.pi)
@@ -787,11 +793,24 @@ def _is_synth_set(folder: Path) -> bool:
     return isinstance(d, dict) and d.get("kind") == "truth"
 
 
-def _prepare_out(out_dir: Path, force: bool) -> None:
+def _earlier_folders(out_dir: Path) -> set[str]:
+    """Folders of the images an earlier synth run's truth.json lists (``files``)."""
+    from .formats.results import read_json
+
+    try:
+        files = read_json(out_dir / "truth.json").get("files") or {}
+    except (InputError, AttributeError):
+        return set()
+    return {Path(k).parent.name for k in files if len(Path(k).parts) == 2}
+
+
+def _prepare_out(out_dir: Path, force: bool, folders: tuple[str, ...] | list[str] = ("rgb", "ir", "depth")) -> None:
+    """Check ``out_dir`` (:func:`check_out_dir`) and create it; with ``force``, delete the
+    NNNN.png views in ``folders`` and in those of the earlier set (its truth.json's files)."""
     check_out_dir(out_dir, force=force)
     if out_dir.is_dir() and any(out_dir.iterdir()):
         # remove stale views of an earlier synth run so the set stays consistent
-        for sub in ("rgb", "ir", "depth"):
+        for sub in sorted(set(folders) | _earlier_folders(out_dir)):
             d = out_dir / sub
             if d.is_dir():
                 for p in d.iterdir():

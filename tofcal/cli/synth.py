@@ -1,4 +1,4 @@
-"""`tofcal synth`: render a synthetic RGB-ToF capture set with known ground truth (tofcal.synth)."""
+"""`tofcal synth`: render a synthetic capture set with known ground truth (tofcal.synth, tofcal.synth_rigs)."""
 
 from __future__ import annotations
 
@@ -22,43 +22,75 @@ def parse_size(text: str, option: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
+_PAIR_SIZES = {"--rgb-size": "1280x960", "--tof-size": "320x240"}
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("synth", help="Render a synthetic RGB-ToF capture set (rgb/, ir/, depth/, rig.toml) "
-                               "with its ground truth in truth.json.")
+    @app.command("synth", help="Render a synthetic capture set with its ground truth in truth.json: the "
+                               "RGB-ToF pair (rgb/, ir/, depth/), or --rig robot (left/, right/, ir/, depth/) "
+                               "or phone (main/, wide/, ir/, depth/) with named cameras in rig.toml.")
     def _cmd(
         out_dir: Path = typer.Argument(..., metavar="OUT", help="Folder to write the capture set into (must be empty)."),
+        rig: str = typer.Option("pair", "--rig", help="Rig: pair (RGB + ToF), robot (left, right colour + ToF) "
+                                "or phone (main, fisheye ultra-wide, ToF)."),
         board: str = typer.Option("checkerboard:9x6:40", "--board", help="Board spec, e.g. checkerboard:9x6:40 "
                                   "or holes:8x8:70:40:800x600."),
         views: int = typer.Option(20, "--views", help="Number of views."),
         seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same bytes)."),
-        tof_size: str = typer.Option("320x240", "--tof-size", help="ToF image size WxH (intrinsics scale with it)."),
-        rgb_size: str = typer.Option("1280x960", "--rgb-size", help="RGB image size WxH."),
+        tof_size: str = typer.Option(None, "--tof-size", help="pair only: ToF image size WxH, default 320x240 "
+                                     "(intrinsics scale with it)."),
+        rgb_size: str = typer.Option(None, "--rgb-size", help="pair only: RGB image size WxH, default 1280x960."),
+        scale: float = typer.Option(1.0, "--scale", help="robot and phone only: every image size times this "
+                                    "(intrinsics scaled), e.g. 0.2 renders the phone's 4000x3000 main camera "
+                                    "at 800x600."),
         no_noise: bool = typer.Option(False, "--no-noise", help="Render without random noise, hot pixels or dropouts."),
         depth_kind: str = typer.Option("z", "--depth-kind", help="ToF depth: z (along the optical axis) or radial."),
         force: bool = typer.Option(False, "--force", help="Replace an earlier synthetic set in OUT (one with its truth.json; any other non-empty folder is refused)."),
     ) -> None:
         import time
 
-        from ..synth import SynthConfig, check_out_dir, synthesize
+        from ..errors import UsageError
+        from ..synth import SynthConfig, check_out_dir
+        from ..synth_rigs import RIGS, RigSynthConfig, synthesize_rig
 
-        cfg = SynthConfig(board=board, n_views=views, seed=seed, rgb_size=parse_size(rgb_size, "--rgb-size"),
-                          tof_size=parse_size(tof_size, "--tof-size"), noise=not no_noise,
-                          depth_kind=depth_kind)
+        if rig not in RIGS:
+            raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
+        sizes = {"--rgb-size": rgb_size, "--tof-size": tof_size}
+        if rig != "pair":
+            given = [k for k, v in sizes.items() if v is not None]
+            if given:
+                raise UsageError(f"{', '.join(given)}: pair only; the {rig} rig's sizes are fixed (use --scale)")
+        elif scale != 1.0:
+            raise UsageError("--scale: robot and phone only; the pair's sizes are --rgb-size and --tof-size")
+        sz = {k: parse_size(v if v is not None else _PAIR_SIZES[k], k) for k, v in sizes.items()}
+        cfg = RigSynthConfig(rig=rig, scale=scale, synth=SynthConfig(
+            board=board, n_views=views, seed=seed, rgb_size=sz["--rgb-size"], tof_size=sz["--tof-size"],
+            noise=not no_noise, depth_kind=depth_kind))
+        scfg = cfg.synth
         check_out_dir(out_dir, force=force)
-        info(f"synth: {cfg.n_views} views of {cfg.board_obj.spec}, RGB {cfg.rgb_size[0]}x{cfg.rgb_size[1]}, "
-             f"ToF {cfg.tof_size[0]}x{cfg.tof_size[1]}, seed {cfg.seed}{'' if cfg.noise else ', no noise'}")
+        cameras, reference = cfg.cameras()
+        what = ", ".join(f"{n} {c.model.width}x{c.model.height}" for n, c in cameras.items())
+        info(f"synth: {rig} rig, {scfg.n_views} views of {scfg.board_obj.spec}, {what}, seed {scfg.seed}"
+             f"{'' if scfg.noise else ', no noise'}")
         t0, c0 = time.perf_counter(), time.process_time()
         with progress() as bar:
-            task = bar.add_task("rendering", total=cfg.n_views)
-            truth = synthesize(cfg, out_dir, force=force,
-                               on_view=lambda done, total: bar.update(task, completed=done))
+            task = bar.add_task("rendering", total=scfg.n_views)
+            truth = synthesize_rig(cfg, out_dir, force=force,
+                                   on_view=lambda done, total: bar.update(task, completed=done))
         wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         near, far = truth["synth"]["resolved"]["distance_mm"]
-        dm = truth["depth_model"]
+        if rig == "pair":
+            dm, folders = truth["depth_model"], ("rgb", "ir", "depth")
+            seen = ""
+        else:
+            dm = next(c["depth_model"] for c in truth["cameras"].values() if c["kind"] == "tof")
+            folders = tuple(dict.fromkeys(f.split("/")[0] for f in truth["files"]))
+            missed = sum(len(v["visible"]) < len(cameras) for v in truth["views"])
+            seen = f"; {missed} views miss a camera on purpose"
         out.print(f"{len(truth['views'])} views rendered in {wall_s:.1f} s ({cpu_s:.1f} s CPU); "
                   f"board distance {near:.0f}-{far:.0f} mm; true depth model z = {dm['scale']:g} * z_measured "
-                  f"{dm['offset_mm']:+g} mm")
-        for sub in ("rgb", "ir", "depth"):
+                  f"{dm['offset_mm']:+g} mm{seen}")
+        for sub in folders:
             wrote(out_dir / sub)
         wrote(out_dir / "rig.toml")
         wrote(out_dir / "truth.json")
