@@ -414,3 +414,37 @@ def test_fisheye_fix_k3_holds_k3_and_k4_and_fix_tangential_is_a_no_op():
     r = calibrate_single(obj, img, FISH.image_size, lens_model="fisheye", init=init)
     assert r.options["init"] == "given"
     assert np.allclose(_z(r, FISH), _z(free, FISH), atol=0.01)
+
+
+# --- CLI -------------------------------------------------------------------------------------
+
+def test_cli_calibrate_single_fisheye(tmp_path, run_cli):
+    from tofcal.detect import Detection
+    from tofcal.detect.stage import DetectionSet
+    from tofcal.formats.results import read_results
+
+    root = tmp_path / "set"
+    (root / "rgb").mkdir(parents=True)
+    (root / "rig.toml").write_text(f'board = "{BOARD.spec}"\n')
+    obj, img, _ = fisheye_views(seed=2)
+    dets = []
+    for k, p in enumerate(img):
+        path = root / "rgb" / f"{k:04d}.png"
+        cv2.imwrite(str(path), np.full((8, 8), 128, np.uint8))
+        dets.append(Detection(view=f"{k:04d}", camera="rgb", found=True, image_size=FISH.image_size,
+                              ids=np.arange(len(p)), points_px=p, error="", image_path=str(path)))
+    det = tmp_path / "detections.json"
+    DetectionSet(board=BOARD, detections=dets, root=str(root)).save(det)
+    out = tmp_path / "calib.json"
+    code, stdout, stderr = run_cli("calibrate", "single", root, "-o", out, "--detections", det,
+                                   "--lens-model", "fisheye", "--fix-k3")
+    assert code == 0, stderr
+    cam = read_results(out)["cameras"]["rgb"]
+    assert cam["lens_model"] == "fisheye" and len(cam["dist"]) == 4 and cam["dist"][2:] == [0.0, 0.0]
+    assert abs(cam["K"][0][0] - FISH.fx) < 4 * cam["std"]["fx"]
+    rows = {line.split()[1] for line in stdout.splitlines() if line.startswith("│ k")}
+    assert rows == {"k1", "k2", "k3", "k4"}  # fisheye's names, not OpenCV's p1 p2
+    assert "k3 " in stdout and "(fixed)" in stdout and "p1" not in stdout
+    code, _, stderr = run_cli("calibrate", "single", root, "-o", out, "--detections", det,
+                              "--lens-model", "kb8", "--force")
+    assert code == 2 and "--lens-model must be one of opencv5, opencv8, fisheye" in stderr

@@ -398,10 +398,12 @@ def _single_cmd(cal: typer.Typer) -> None:
         camera: str = typer.Option("rgb", "--camera", "-c", help="rgb, or tof (its images are SET/ir/)."),
         board: Optional[str] = typer.Option(None, "--board", "-b", help="Board spec (default: rig.toml)."),
         output: Path = typer.Option(..., "--output", "-o", help="calib.json to write."),
-        lens_model: str = typer.Option("opencv5", "--lens-model", help="opencv5 (k1 k2 p1 p2 k3) or "
-                                       "opencv8 (rational: + k4 k5 k6)."),
-        fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0."),
-        fix_tangential: bool = typer.Option(False, "--fix-tangential", help="Hold p1, p2 at 0."),
+        lens_model: str = typer.Option("opencv5", "--lens-model", help="opencv5 (k1 k2 p1 p2 k3), "
+                                       "opencv8 (rational: + k4 k5 k6) or fisheye (cv2.fisheye's "
+                                       "equidistant k1 k2 k3 k4, for wide lenses of 120 deg and more)."),
+        fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 (fisheye: k3 and k4)."),
+        fix_tangential: bool = typer.Option(False, "--fix-tangential", help="Hold p1, p2 at 0 "
+                                            "(fisheye has none)."),
         fix_aspect: bool = typer.Option(False, "--fix-aspect", help="Solve one focal length (fx = fy)."),
         robust: Optional[str] = typer.Option(None, "--robust", help="Robust loss: huber or soft_l1."),
         no_reject: bool = typer.Option(False, "--no-reject", help="Keep every corner and view (no "
@@ -518,8 +520,9 @@ def _print_single_summary(d: dict, camera: str) -> None:
     for name, val, se in (("fx", K[0][0], s["fx"]), ("fy", K[1][1], s["fy"]),
                           ("cx", K[0][2], s["cx"]), ("cy", K[1][2], s["cy"])):
         t.add_row(f"{name} (px)", f"{val:.3f} +- {se:.3f}")
-    names = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-    for name, val, se in zip(names, c["dist"], s["dist"]):
+    from ..camera import DIST_NAMES
+
+    for name, val, se in zip(DIST_NAMES[c["lens_model"]], c["dist"], s["dist"]):
         t.add_row(name, f"{val:.6f} +- {se:.6f}" if se > 0 else f"{val:.6f} (fixed)")
     t.add_row("RMS error (px, OpenCV)", f"{c['rms_px']:.4f}")
     t.add_row("mean error (px, MATLAB)", f"{c['mean_px']:.4f}")
