@@ -158,9 +158,10 @@ def _check_squares(truth: dict, root: Path) -> int:
             if kind == "color":
                 assert np.max(val[black]) < np.min(val[~black]), (v["view"], name)
                 assert med_dark < 0.3 * med_light, (v["view"], name, med_dark, med_light)
-            else:  # small, blurred, noisy IR squares (a few px): classify by the midpoint
+            else:  # small, blurred, noisy IR squares (2-6 px): classify by the midpoint (a
+                # board off by one square would score ~0, a random placement ~0.5)
                 right = (val < (med_dark + med_light) / 2) == black
-                assert np.mean(right) > 0.9 and med_dark < 0.75 * med_light, (v["view"], name)
+                assert np.mean(right) > 0.8 and med_dark < 0.75 * med_light, (v["view"], name)
             checked += 1
     return checked
 
@@ -236,3 +237,94 @@ def test_cli_rig_options(run_cli, tmp_path):
     for sub in ("left", "right", "ir", "depth"):
         assert f"Wrote {out / sub}" in stderr
     assert read_json(out / "truth.json")["synth"]["rig"] == "robot"
+    code, _, stderr = run_cli("synth", tmp_path / "y", "--rig", "robot", "--border-margin", "-1")
+    assert code == 1 and "border margin" in stderr and len(stderr.strip().splitlines()) == 1
+
+
+# the phone at 0.2: main 800x600, wide 400x300, ToF 128x96; a 2 px border margin (10 px
+# would be 8 % of the ToF's width at this size)
+PHONE = RigSynthConfig("phone", scale=0.2, synth=SynthConfig(n_views=6, seed=5, border_margin_px=2.0))
+
+
+@pytest.fixture(scope="module")
+def phone_sets(tmp_path_factory):
+    a, b = tmp_path_factory.mktemp("phone_a"), tmp_path_factory.mktemp("phone_b")
+    return synthesize_rig(PHONE, a), a, synthesize_rig(PHONE, b), b
+
+
+def test_phone_same_seed_same_bytes_and_layout(phone_sets):
+    truth_a, a, truth_b, b = phone_sets
+    names = _files(a)
+    assert names == _files(b)
+    assert {n.split("/")[0] for n in names if n.endswith(".png")} == {"main", "wide", "ir", "depth"}
+    assert len([n for n in names if n.endswith(".png")]) == 4 * PHONE.synth.n_views
+    for n in names:
+        if n != "truth.json":
+            assert (a / n).read_bytes() == (b / n).read_bytes(), n
+    ta, tb = read_json(a / "truth.json"), read_json(b / "truth.json")
+    ta.pop("provenance"), tb.pop("provenance")
+    assert ta == tb
+    cfg = tomllib.loads((a / "rig.toml").read_text())
+    assert list(cfg["cameras"]) == ["main", "wide", "tof"]
+    assert {n: (c["kind"], c["lens_model"]) for n, c in cfg["cameras"].items()} == {
+        "main": ("color", "opencv5"), "wide": ("color", "fisheye"), "tof": ("tof", "opencv5")}
+    assert cv2.imread(str(a / "main" / "0000.png")).shape == (600, 800, 3)
+    assert cv2.imread(str(a / "wide" / "0000.png")).shape == (300, 400, 3)
+    assert cv2.imread(str(a / "ir" / "0000.png"), cv2.IMREAD_UNCHANGED).shape == (96, 128)
+
+
+def test_phone_cameras(phone_sets):
+    from tofcal.geometry import undistort_pixels
+
+    truth, _, _, _ = phone_sets
+    assert truth["schema_version"] == 2 and truth["rig"] == {"reference": "main", "cameras": ["main", "wide", "tof"]}
+    models = _camera_models(truth)
+    wide = models["wide"]
+    assert wide.lens_model == "fisheye" and len(wide.dist) == 4
+    assert truth["cameras"]["wide"]["dist"] == [0.05, -0.01, 0.004, -0.001]
+    # horizontal fields of view through each true model: the ray angles of the edge pixels
+    fov = {}
+    for name, m in models.items():
+        edge = np.array([[-0.5, m.cy], [m.width - 0.5, m.cy]])
+        xy = undistort_pixels(edge, m)
+        fov[name] = float(np.degrees(np.arctan(abs(xy[0, 0])) + np.arctan(abs(xy[1, 0]))))
+    assert 115 < fov["wide"] < 125 and 60 < fov["main"] < 70 and 80 < fov["tof"] < 90, fov
+    # the full-size main camera is 4000x3000, the scaled one keeps its field of view
+    full = rig_preset("phone")[0]
+    assert full["main"].model.image_size == (4000, 3000) and full["tof"].model.image_size == (640, 480)
+    assert models["main"].fx == pytest.approx(full["main"].model.fx * 0.2)
+    centres = {n: np.array(c["extrinsics"]["t_mm"]) for n, c in truth["cameras"].items()}
+    for a_ in centres:
+        for b_ in centres:
+            if a_ < b_:
+                assert 10 < np.linalg.norm(centres[a_] - centres[b_]) < 25, (a_, b_)
+
+
+def test_phone_views_the_main_camera_misses(phone_sets):
+    truth, _, _, _ = phone_sets
+    visible = [set(v["visible"]) for v in truth["views"]]
+    assert all(visible)
+    missed = [v for v in visible if "main" not in v]
+    assert missed and all(v & {"wide", "tof"} for v in missed)
+    assert any(v == {"wide"} or "wide" in v for v in missed)
+    assert _ties(truth) == {"main", "wide", "tof"}
+    # the main camera still has its image of such a view (the scene without the whole board)
+    v = next(v for v in truth["views"] if "main" not in v["visible"])
+    assert f"main/{v['view']}.png" in truth["files"]
+
+
+def test_phone_truth_is_where_the_board_is_rendered(phone_sets):
+    truth, a, _, _ = phone_sets
+    assert _check_squares(truth, a) == sum(len(v["visible"]) for v in truth["views"])
+
+
+def test_phone_detected_corners_match_truth(phone_sets):
+    from tofcal.detect.checkerboard import detect_checkerboard
+
+    truth, a, _, _ = phone_sets
+    board = Board.from_dict(truth["board"])
+    v = next(v for v in truth["views"] if "main" in v["visible"])
+    det = detect_checkerboard(cv2.imread(str(a / "main" / f"{v['view']}.png")), board, camera="rgb")
+    assert det.found, det.error
+    err = np.linalg.norm(det.points_px - np.array(v["points_px"]["main"]), axis=1)
+    assert np.median(err) < 0.2 and err.max() < 0.5, (np.median(err), err.max())

@@ -99,3 +99,19 @@ def test_covered_points_are_the_visible_views(truth):
     n = sum("right" in v["visible"] for v in truth["views"])
     assert covered_points_px(truth, "right").shape == (n * 54, 2)
     assert covered_points_px({"views": []}, "right") is None
+
+
+def test_phone_fisheye_camera_compares():
+    """The fisheye ultra-wide goes through the same comparison (geometry's fisheye branch)."""
+    cfg = RigSynthConfig("phone", scale=0.2, synth=SynthConfig(n_views=6, seed=5, border_margin_px=2.0))
+    cameras, ref = cfg.cameras()
+    truth = rig_truth_dict(cfg, cameras, ref, sample_rig_poses(cfg.synth, cameras,
+                                                               plan_views("phone", cameras, ref, 6)))
+    calib = _as_calib(truth)
+    res = compare_rig_to_truth(calib, truth)["cameras"]
+    assert res["wide"]["proj_max_px"] < 1e-6 and res["wide"]["t_err_mm"] < 1e-12
+    calib["cameras"]["wide"]["K"][0][2] += 0.7
+    calib["cameras"]["wide"]["dist"][0] += 0.01
+    res = compare_rig_to_truth(calib, truth)["cameras"]
+    assert res["wide"]["cx_px"] == pytest.approx(0.7) and res["wide"]["proj_max_px"] > 0.7
+    assert res["main"]["proj_max_px"] < 1e-6

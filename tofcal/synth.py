@@ -108,6 +108,8 @@ class SynthConfig:
             if int(w) < 32 or int(h) < 32:
                 raise InputError(f"synth: {name} must be at least 32x32 px, got {w}x{h}")
             object.__setattr__(self, name, (int(w), int(h)))
+        if not float(self.border_margin_px) >= 0:
+            raise InputError(f"synth: border margin must be >= 0 px, got {self.border_margin_px}")
         if int(self.n_views) < 1:
             raise InputError(f"synth: number of views must be at least 1, got {self.n_views}")
         if self.depth_kind not in ("z", "radial"):
@@ -379,7 +381,7 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
             else:
                 where = (f"(view {len(poses)}: seen by {', '.join(plan.must_see)}"
                          + (f", missed by {', '.join(plan.must_miss)}" if plan.must_miss else "") + ")")
-            hint = ("a larger image scale or a smaller border margin" if plan.must_miss
+            hint = ("a larger --scale or a smaller --border-margin" if plan.must_miss
                     else "a larger distance range")
             raise InputError(
                 f"synth: could not place {len(plans)} views of {board.spec} {where} "

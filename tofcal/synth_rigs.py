@@ -63,14 +63,14 @@ def _robot(scale: float) -> dict[str, RigCamera]:
 
 
 def _phone(scale: float) -> dict[str, RigCamera]:
-    # main 4000x3000, 70 deg wide; ultra-wide fisheye (Kannala-Brandt) 120 deg wide at
-    # 2000x1500; ToF 640x480, 75 deg wide; 13-15 mm apart on the phone's back
-    main = _camera((4000, 3000), scale, fx=2856.0, fy=2855.1, cx=2004.3, cy=1493.6,
+    # main 4000x3000, 65 deg wide; ultra-wide fisheye (Kannala-Brandt) 120 deg wide at
+    # 2000x1500; ToF 640x480, 80 x 64 deg; 13-15 mm apart on the phone's back
+    main = _camera((4000, 3000), scale, fx=3139.0, fy=3138.2, cx=2004.3, cy=1493.6,
                    dist=(-0.04, 0.09, 1e-4, -2e-4, -0.05), name="main")
     wide = _camera((2000, 1500), scale, fx=912.4, fy=912.0, cx=1001.7, cy=748.2,
                    dist=(0.05, -0.01, 0.004, -0.001), lens_model="fisheye", name="wide")
-    tof = _camera((640, 480), scale, fx=417.3, fy=417.0, cx=321.4, cy=238.7,
-                  dist=(-0.16, 0.06, 3e-4, -2e-4, -0.01), name="tof")
+    tof = _camera((640, 480), scale, fx=381.2, fy=381.0, cx=321.4, cy=238.7,
+                  dist=(-0.18, 0.07, 3e-4, -2e-4, -0.01), name="tof")
     return {"main": RigCamera("main", "color", main),
             "wide": RigCamera("wide", "color", wide, _R_deg(0.6, -0.4, 0.9), [0.6, 14.2, -0.4]),
             "tof": RigCamera("tof", "tof", tof, _R_deg(-0.3, 0.7, -0.5), [11.8, 6.5, 0.9])}

@@ -43,6 +43,9 @@ def register(app: typer.Typer) -> None:
         scale: float = typer.Option(1.0, "--scale", help="robot and phone only: every image size times this "
                                     "(intrinsics scaled), e.g. 0.2 renders the phone's 4000x3000 main camera "
                                     "at 800x600."),
+        border_margin: float = typer.Option(10.0, "--border-margin", help="px the printed pattern stays inside "
+                                            "an image that sees it (smaller values let small --scale sets place "
+                                            "their views that miss a camera)."),
         no_noise: bool = typer.Option(False, "--no-noise", help="Render without random noise, hot pixels or dropouts."),
         depth_kind: str = typer.Option("z", "--depth-kind", help="ToF depth: z (along the optical axis) or radial."),
         force: bool = typer.Option(False, "--force", help="Replace an earlier synthetic set in OUT (one with its truth.json; any other non-empty folder is refused)."),
@@ -65,7 +68,7 @@ def register(app: typer.Typer) -> None:
         sz = {k: parse_size(v if v is not None else _PAIR_SIZES[k], k) for k, v in sizes.items()}
         cfg = RigSynthConfig(rig=rig, scale=scale, synth=SynthConfig(
             board=board, n_views=views, seed=seed, rgb_size=sz["--rgb-size"], tof_size=sz["--tof-size"],
-            noise=not no_noise, depth_kind=depth_kind))
+            noise=not no_noise, depth_kind=depth_kind, border_margin_px=border_margin))
         scfg = cfg.synth
         check_out_dir(out_dir, force=force)
         cameras, reference = cfg.cameras()
