@@ -8,10 +8,14 @@ box-filtered into pixels, then blurred slightly, vignetted and made noisy. The T
 the amplitude-weighted mean of the sub-sample depths (so mixed pixels arise at depth edges)
 passed through the systematic error of the true :class:`tofcal.rig.DepthModel`, plus noise
 that grows as the amplitude falls, and invalid pixels. docs/synth.md describes the models,
-docs/conventions.md the frames (the world frame here is the RGB camera frame).
+docs/conventions.md the frames (the world frame here is the RGB camera frame, or the
+reference camera's for an N-camera rig).
 
 Public API: :class:`SynthConfig`, :func:`true_rig`, :func:`distance_range_mm`,
-:func:`sample_poses`, :func:`render_view`, :func:`synthesize`.
+:func:`sample_poses`, :func:`render_view`, :func:`synthesize`; the N-camera building blocks
+that tofcal.synth_rigs uses and the pair goes through: :class:`RigCamera`,
+:class:`ViewPlan`, :class:`RigPose`, :func:`sample_rig_poses`, :func:`render_color`,
+:func:`render_tof_camera`.
 """
 
 from __future__ import annotations
@@ -828,6 +832,7 @@ def truth_dict(cfg: SynthConfig, rig: Rig, poses: list[Pose]) -> dict[str, Any]:
 
     board = cfg.board_obj
     d = new_results("truth")
+    d["schema_version"] = 1  # the pair's truth keeps the v1 layout (rgb_points_px, extrinsics.tof_to_rgb)
     d["board"] = board.to_dict()
     d["cameras"] = {"rgb": rig.rgb.to_dict(), "tof": rig.tof.to_dict()}
     d["extrinsics"] = {"tof_to_rgb": {"R": rig.R_rgb_tof.tolist(), "t_mm": rig.t_rgb_tof_mm.tolist(),

@@ -90,9 +90,8 @@ def rig_preset(name: str, *, scale: float = 1.0) -> tuple[dict[str, RigCamera], 
         from .synth import pair_cameras, true_rig
 
         base = SynthConfig()
-        size = lambda s: (int(round(s[0] * scale)), int(round(s[1] * scale)))  # noqa: E731
-        return pair_cameras(true_rig(SynthConfig(rgb_size=size(base.rgb_size),
-                                                 tof_size=size(base.tof_size)))), "rgb"
+        rgb, tof = ((int(round(w * scale)), int(round(h * scale))) for w, h in (base.rgb_size, base.tof_size))
+        return pair_cameras(true_rig(SynthConfig(rgb_size=rgb, tof_size=tof))), "rgb"
     if name == "robot":
         return _robot(float(scale)), "left"
     if name == "phone":
