@@ -30,9 +30,10 @@ def _extrinsics(rvec, t_mm, *, to="left"):
             "std_rvec_deg": [0.01, 0.02, 0.015], "std_t_mm": [0.1, 0.12, 0.3], "std_rotation_deg": 0.02}
 
 
-def rig_results(*, fisheye: bool = False) -> dict:
+def rig_results(*, fisheye: bool = False, residuals: bool = False) -> dict:
     """A kind "rig" v2 file as SCHEMA-V2.md describes it: left (reference, colour), right
-    (colour, fisheye when asked) and tof (ToF with a depth model)."""
+    (colour, fisheye when asked) and tof (ToF with a depth model); with ``residuals`` a
+    seeded per-point section for every camera."""
     d = new_results("rig")
     d["board"] = {"spec": "checkerboard:9x6:40", "kind": "checkerboard", "cols": 9, "rows": 6,
                   "pitch_mm": 40.0}
@@ -44,7 +45,7 @@ def rig_results(*, fisheye: bool = False) -> dict:
                                 "std_t_mm": [0, 0, 0], "std_rotation_deg": 0.0}},
         "right": {**_camera("color", (1280, 960), 990.0, 630.5, 470.5, right_dist,
                             lens_model="fisheye" if fisheye else "opencv5", rms=0.25),
-                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [-120.0, 1.5, 2.0])},
+                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [120.0, 1.5, 2.0])},
         "tof": {**_camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
                 "extrinsics": _extrinsics([-0.02, 0.01, 0.03], [-40.0, -20.0, 5.0]),
                 "depth_model": {"kind": "scale_offset", "scale": 1.002, "offset_mm": -3.5,
@@ -62,6 +63,15 @@ def rig_results(*, fisheye: bool = False) -> dict:
                                     {"view": "0001", "distance_mm": [960.0, 990.0],
                                      "residual_mm": [-0.9, 0.3]}]}
     d["rig_stats"] = {"rms_px": 0.2, "mean_px": 0.17, "depth_residual_mm": {"tof": 0.8}}
+    if residuals:
+        rng = np.random.default_rng(3)
+        d["residuals"] = {}
+        for name, cam in d["cameras"].items():
+            w, h = cam["image_size"]
+            d["residuals"][name] = [
+                {"view": pv["view"], "points_px": (rng.uniform(0.1, 0.9, (54, 2)) * [w, h]).tolist(),
+                 "residuals_px": rng.normal(0, cam["rms_px"] / np.sqrt(2), (54, 2)).tolist()}
+                for pv in cam["per_view"]]
     return d
 
 
@@ -515,3 +525,129 @@ def test_all_is_both_for_a_stereo_file_and_overlaps_follow_the_views(tmp_path):
     (p,) = export(r, "kalibr", tmp_path / "k.yaml")
     y = yaml.safe_load(p.read_text())
     assert [y[f"cam{i}"]["cam_overlaps"] for i in range(3)] == [[1, 2], [0], [0]]
+
+
+# --------------------------------------------------------------------------------------
+# report
+
+def _rig_v2_of(d: dict) -> dict:
+    """A v1 stereo file as calibrate stereo writes it in v2: every v1 field plus the new ones."""
+    v2 = copy.deepcopy(d)
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    v2["cameras"]["rgb"].update(kind="color", extrinsics={"to": "rgb", "R": np.eye(3).tolist(), "t_mm": [0.0] * 3,
+                                                          "rvec": [0.0] * 3})
+    pair = v2["extrinsics"]["tof_to_rgb"]
+    v2["cameras"]["tof"].update(kind="tof", extrinsics={"to": "rgb", "R": pair["R"], "t_mm": pair["t_mm"],
+                                                        "rvec": pair["rvec"]},
+                                depth_model=v2["depth_model"], depth_kind=v2["depth_kind"])
+    return validate(v2)
+
+
+def test_v2_stereo_report_is_the_v1_report():
+    from test_report_fixtures import make_results
+
+    from tofcal.report.html import render_markdown
+    from tofcal.report.plots import make_plots
+    from tofcal.report.stats import summarize
+
+    v1 = make_results("stereo")
+    v1["schema_version"] = 1
+    v2 = _rig_v2_of(v1)
+    assert summarize(v2) == summarize(v1)
+    assert render_markdown(summarize(v2)) == render_markdown(summarize(v1))
+    assert [(p.key, p.png) for p in make_plots(v2)[0]] == [(p.key, p.png) for p in make_plots(v1)[0]]
+
+
+def test_rig_report_shows_every_camera_and_every_pair(tmp_path, run_cli):
+    from tofcal.formats.results import write_results
+
+    calib = write_results(tmp_path / "rig.json", rig_results(residuals=True))
+    code, out, err = run_cli("report", calib, "-o", tmp_path / "rep")
+    assert code == 0, err
+    md = (tmp_path / "rep" / "report.md").read_text()
+    html = (tmp_path / "rep" / "report.html").read_text()
+    for text in (md, html, out):
+        for cam in ("left", "right", "tof"):
+            assert f"Per view: {cam}" in text
+        for pair in ("right -&gt; left", "tof -&gt; left", "tof -&gt; right") if text is html else \
+                ("right -> left", "tof -> left", "tof -> right"):
+            assert pair in text, pair
+        assert "Depth model of tof" in text and "Per view: depth residuals of tof" in text
+        assert "rig (all cameras)" in text
+    for key in ("scatter", "vectors", "coverage", "distortion"):
+        for cam in ("left", "right", "tof"):
+            assert f'id="plot-{key}_{cam}"' in html
+    for key in ("rig3d", "depth_hist_tof", "depth_dist_tof"):
+        assert f'id="plot-{key}"' in html
+    # the pair rows carry the file's numbers with their standard errors
+    row = next(line for line in md.splitlines() if line.startswith("| tof -> left"))
+    assert "-40.00 +- 0.10" in row and "2.144 +- 0.020" in row
+    derived = next(line for line in md.splitlines() if line.startswith("| tof -> right"))
+    assert "+-" not in derived
+
+
+def test_rig_summary_numbers():
+    from tofcal.geometry import compose, invert, rotation_angle_deg
+    from tofcal.report.stats import summarize
+
+    d = rig_results(residuals=True)
+    s = summarize(d)
+    assert list(s["cameras"]) == ["left", "right", "tof"] and s["stereo"] is None and s["depth"] is None
+    rig = s["rig"]
+    assert rig["reference"] == "left" and list(rig["extrinsics"]) == ["right", "tof"]
+    e = rig["extrinsics"]["tof"]
+    assert e["t_mm"] == [-40.0, -20.0, 5.0] and e["rotation_angle_se_deg"] == 0.02
+    assert [p["se"] for p in e["params"]] == pytest.approx([0.01, 0.02, 0.015, 0.1, 0.12, 0.3])
+    (rel,) = rig["relative"]
+    assert (rel["from"], rel["to"]) == ("tof", "right")
+    T = {n: _T_ref(d, n) for n in ("right", "tof")}
+    R, t = compose(*invert(T["right"][:3, :3], T["right"][:3, 3]), T["tof"][:3, :3], T["tof"][:3, 3])
+    np.testing.assert_allclose(rel["t_mm"], t, atol=1e-9)
+    assert rel["rotation_angle_deg"] == pytest.approx(rotation_angle_deg(R, np.eye(3)), abs=1e-9)
+    allr = np.concatenate([np.asarray(e["residuals_px"]) for c in d["residuals"].values() for e in c])
+    assert rig["errors"]["rms_px"] == pytest.approx(np.sqrt(np.mean(np.sum(allr ** 2, axis=1))))
+    dep = rig["depth"]["tof"]
+    assert dep["params"][1]["value"] == -3.5 and dep["n_samples"] == 5 and dep["stored_residual_rms_mm"] == 0.8
+    assert [r["view"] for r in dep["per_view"]] == ["0000", "0001"]
+
+
+def test_rig_3d_draws_every_camera():
+    from tofcal.report.plots import camera_poses, rig_3d
+
+    d = rig_results()
+    poses = camera_poses(d, "left")
+    assert [p[0] for p in poses] == ["left", "right", "tof"]
+    for n, R, t in poses:
+        np.testing.assert_allclose(np.vstack([np.column_stack([R, t]), [0, 0, 0, 1]]), _T_ref(d, n))
+    assert rig_3d(d)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p[0] for p in camera_poses(stereo_v1(), "rgb")] == ["rgb", "tof"]
+
+
+def test_rig_report_with_a_fisheye_camera(fisheye_known):
+    from tofcal.report.plots import make_plots
+    from tofcal.report.stats import summarize
+
+    d = rig_results(fisheye=True, residuals=True)
+    s = summarize(d)
+    assert [p["name"] for p in s["cameras"]["right"]["params"]][4:] == ["k1", "k2", "k3", "k4"]
+    assert [p["name"] for p in s["cameras"]["left"]["params"]][4:] == ["k1", "k2", "p1", "p2", "k3"]
+    plots, notes = make_plots(d)
+    assert "distortion_right" in {p.key for p in plots}, notes
+
+
+def test_coverage_points_of_a_rig_camera_from_the_poses():
+    from tofcal.board import Board
+    from tofcal.geometry import compose, invert, project_points
+    from tofcal.camera import CameraModel
+    from tofcal.report.baseline import coverage_points
+
+    d = rig_results()
+    d["views"][1]["cameras"] = ["left", "right"]  # the ToF camera missed view 0001
+    p = coverage_points(d, "tof")
+    obj = Board.from_dict(d["board"]).object_points()
+    T = _T_ref(d, "tof")
+    v = d["views"][0]
+    R, t = compose(*invert(T[:3, :3], T[:3, 3]), np.asarray(v["R_left_board"]), np.asarray(v["t_left_board_mm"]))
+    np.testing.assert_allclose(p, project_points(obj @ R.T + t, CameraModel.from_dict(d["cameras"]["tof"])))
+    assert len(coverage_points(d, "left")) == 2 * len(obj)

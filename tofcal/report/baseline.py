@@ -74,8 +74,11 @@ def _camera_model(cam: dict[str, Any], name: str = ""):
 
 def coverage_points(results: dict[str, Any], camera: str) -> np.ndarray | None:
     """(N, 2) px where ``camera`` saw the board: the residuals section's observed points, else
-    the board points projected from the solved poses (``views``); None when neither exists."""
+    the board points projected from the solved poses (``views``: in the RGB frame, a rig's in
+    its reference frame; a view listing the cameras that saw it counts for those only);
+    None when neither exists."""
     from ..board import Board
+    from ..formats.results import is_rig, rig_view
     from ..geometry import compose, invert, project_points
     from .stats import camera_residuals
 
@@ -85,22 +88,27 @@ def coverage_points(results: dict[str, Any], camera: str) -> np.ndarray | None:
         p = p[np.all(np.isfinite(p), axis=1)]
         if len(p):
             return p
-    views = [v for v in results.get("views", []) or [] if "R_rgb_board" in v and "t_rgb_board_mm" in v]
+    view = rig_view(results)
+    frame = view["reference"] if is_rig(results) else "rgb"  # the frame of the views' poses
+    kR, kt = f"R_{frame}_board", f"t_{frame}_board_mm"
+    views = [v for v in results.get("views", []) or [] if kR in v and kt in v]
     cam = (results.get("cameras") or {}).get(camera)
     if not views or not results.get("board") or cam is None:
         return None
     obj = Board.from_dict(results["board"]).object_points()
     model = _camera_model(cam, camera)
-    ext = (results.get("extrinsics") or {}).get("tof_to_rgb")
-    if camera == "tof" and not (ext and "R" in ext):
+    ext = view["cameras"][camera].get("extrinsics")
+    if camera != frame and not (ext and ext.get("to") == frame):
         return None
     used = {p.get("view") for p in cam.get("per_view", []) or [] if not p.get("excluded")}
     pts = []
     for v in views:
         if used and v["view"] not in used:
             continue
-        R, t = np.asarray(v["R_rgb_board"], float), np.asarray(v["t_rgb_board_mm"], float)
-        if camera == "tof":
+        if isinstance(v.get("cameras"), list) and camera not in v["cameras"]:
+            continue
+        R, t = np.asarray(v[kR], float), np.asarray(v[kt], float)
+        if camera != frame:
             R, t = compose(*invert(np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)), R, t)
         P = obj @ R.T + t
         if np.all(P[:, 2] > 0):

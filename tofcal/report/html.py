@@ -97,7 +97,8 @@ def render_html(summary: dict[str, Any], plots: list[Plot], *, title: str = "tof
     tables = report_tables(summary)
     groups: list[tuple[str, list[Table]]] = [
         ("Reprojection errors", [t for t in tables if t.key == "errors" or t.key.startswith("per_view")]),
-        ("Parameters", [t for t in tables if t.key in ("params", "extrinsics", "depth")]),
+        ("Parameters", [t for t in tables if t.key in ("params", "extrinsics", "depth", "extrinsics_rig", "relative")
+                        or t.key.startswith("depth_")]),
         ("Baselines", [t for t in tables if t.key.startswith("baseline")]),
         ("Regression gates", [t for t in tables if t.key == "gates"]),
     ]

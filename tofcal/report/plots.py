@@ -112,7 +112,10 @@ def _png(fig) -> bytes:
 
 
 def _cameras(results: dict[str, Any]) -> list[str]:
-    return list(results.get("cameras") or {})
+    """The camera names in the file's camera order (a rig's ``rig.cameras``)."""
+    from ..formats.results import is_rig, rig_view
+
+    return list(rig_view(results)["cameras"]) if is_rig(results) else list(results.get("cameras") or {})
 
 
 def _model(results: dict[str, Any], camera: str):
@@ -152,7 +155,7 @@ def per_view_bars(results: dict[str, Any]) -> bytes:
     fig = _figure(max(8.0, 0.3 * len(views) * len(cams) + 4.5) + 0.6, 4.2 + bottom - 0.75)
     ax = _axes(fig, left=0.7, right=legend_w, bottom=bottom, top=0.35)
     width = 0.8 / len(cams)
-    colors = ["#2f6fb5", "#d9822b", "#3a9a5b"]
+    colors = ["#2f6fb5", "#d9822b", "#3a9a5b", "#8e44ad", "#c0392b", "#16a085"]
     x = np.arange(len(views))
     for i, c in enumerate(cams):
         pv = {str(p.get("view")): p for p in results["cameras"][c]["per_view"]}
@@ -161,7 +164,7 @@ def per_view_bars(results: dict[str, Any]) -> bytes:
         excl = np.array([bool(pv.get(v, {}).get("excluded", False)) for v in views])
         xs = x + (i - (len(cams) - 1) / 2) * width
         used = ~excl & np.isfinite(vals)
-        _bars(ax, xs[used], vals[used], width, facecolor=colors[i % 3], label=f"{c}")
+        _bars(ax, xs[used], vals[used], width, facecolor=colors[i % len(colors)], label=f"{c}")
         if excl.any():
             ev = np.where(np.isfinite(vals[excl]), vals[excl], 0.0)
             _bars(ax, xs[excl], ev, width, facecolor="#bbbbbb", hatch="//", edgecolor="#888888",
@@ -174,7 +177,7 @@ def per_view_bars(results: dict[str, Any]) -> bytes:
              if v in pv and not pv[v].get("excluded") and pv[v].get("mean_px") is not None]
         if n and sum(n):
             mean = sum(m) / sum(n)
-            ax.axhline(mean, color=colors[i % 3], linestyle="--", linewidth=1.2,
+            ax.axhline(mean, color=colors[i % len(colors)], linestyle="--", linewidth=1.2,
                        label=f"{c} overall mean error: {mean:.3g} px")
     ax.set_xticks(x, views, rotation=60 if rotate else 0, fontsize=8)
     ax.set_xlabel("view")
@@ -292,17 +295,45 @@ def _line3(ax, P: np.ndarray, color: str, label: str | None = None, lw: float = 
     ax.plot(P[:, 0], P[:, 2], -P[:, 1], color=color, linewidth=lw, label=label)
 
 
+_FRUSTUM_COLORS = ("#c0392b", "#2471a3", "#1e8449", "#8e44ad", "#d68910", "#17a589")
+
+
+def camera_poses(results: dict[str, Any], frame: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The cameras the 3-D plot draws: [(name, R_frame_cam (3, 3), t_frame_cam_mm (3,))], the
+    ``frame`` camera first. A rig: every camera with extrinsics to its reference; otherwise
+    the v1 layout: the ToF camera (``extrinsics.tof_to_rgb``) when ``frame`` is ``rgb``."""
+    from ..formats.results import is_rig, rig_view
+
+    out = [(frame, np.eye(3), np.zeros(3))]
+    if is_rig(results):
+        for n, c in rig_view(results)["cameras"].items():
+            ext = c.get("extrinsics")
+            if n != frame and ext and ext.get("to") == frame:
+                out.append((n, np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)))
+        return out
+    ext = (results.get("extrinsics") or {}).get("tof_to_rgb")
+    if frame == "rgb" and ext and "R" in ext:
+        out.append(("tof", np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)))
+    return out
+
+
 def rig_3d(results: dict[str, Any]) -> bytes:
-    """Both cameras and every board pose in the RGB camera frame (mm)."""
+    """Every camera and every board pose in the reference camera frame (mm): the RGB camera
+    of a stereo file, a rig's reference camera (every camera's frustum drawn at its pose)."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     from ..board import Board
+    from ..formats.results import is_rig, rig_view
 
     allv = results.get("views", []) or []
-    # the RGB frame (stereo, RGB single), else the one camera a single calibration has
-    cams = [c for c in ("rgb", "tof", *(results.get("cameras") or {}))
+    rig = rig_view(results) if is_rig(results) else None
+    # the RGB frame (stereo, RGB single), a rig's reference, else the one camera a single calibration has
+    cams = [c for c in ((rig["reference"],) if rig else ("rgb", "tof", *(results.get("cameras") or {})))
             if any(f"R_{c}_board" in v and f"t_{c}_board_mm" in v for v in allv)]
     if not cams:
+        if rig:
+            raise Skip(f"no board poses ('views' with R_{rig['reference']}_board / t_{rig['reference']}_board_mm) "
+                       "in the results file")
         raise Skip("no board poses ('views' with R_rgb_board / t_rgb_board_mm) in the results file")
     base = cams[0]
     views = [v for v in allv if f"R_{base}_board" in v and f"t_{base}_board_mm" in v]
@@ -324,11 +355,15 @@ def rig_3d(results: dict[str, Any]) -> bytes:
                                          linewidths=1.0))
     allp = np.concatenate(allp)
     size = 0.06 * float(np.median(np.linalg.norm(allp[1:], axis=1)))
-    _frustum(ax, np.eye(3), np.zeros(3), size, "#c0392b" if base == "rgb" else "#2471a3", base)
-    ext = (results.get("extrinsics") or {}).get("tof_to_rgb")
-    if base == "rgb" and ext and "R" in ext:
-        R, t = np.asarray(ext["R"], float), np.asarray(ext["t_mm"], float)
-        _frustum(ax, R, t, size * 0.8, "#2471a3", "tof")
+    poses = camera_poses(results, base)
+    for i, (n, R, t) in enumerate(poses):
+        if rig:
+            color = _FRUSTUM_COLORS[i % len(_FRUSTUM_COLORS)]
+        else:  # v1 colours: RGB red, ToF blue
+            color = "#c0392b" if n == "rgb" and i == 0 else "#2471a3"
+        _frustum(ax, R, t, size if i == 0 else size * 0.8, color, n)
+    if rig:  # the axes span every camera of a rig too
+        allp = np.vstack([allp, *(t[None, :] for _, _, t in poses)])
     lo, hi = allp.min(0), allp.max(0)
     span = hi - lo
     ax.set_box_aspect((max(span[0], 1), max(span[2], 1), max(span[1], 1)))
@@ -341,30 +376,33 @@ def rig_3d(results: dict[str, Any]) -> bytes:
     return _png(fig)
 
 
-def _depth_arrays(results: dict[str, Any]):
-    dist, res, views = depth_residual_arrays(results)
+def _depth_arrays(results: dict[str, Any], camera: str | None = None):
+    dist, res, views = depth_residual_arrays(results, camera)
     ok = np.isfinite(res)
     if not ok.any():
-        raise Skip("no 'depth_residuals' section in the results file")
+        raise Skip("no 'depth_residuals' section in the results file" if camera is None
+                   else f"{camera}: no 'depth_residuals.{camera}' section in the results file")
     return dist[ok], res[ok], [v for v, o in zip(views, ok) if o]
 
 
-def depth_histogram(results: dict[str, Any]) -> bytes:
-    _, r, _ = _depth_arrays(results)
+def depth_histogram(results: dict[str, Any], camera: str | None = None) -> bytes:
+    """Histogram of the depth residuals (of a rig's ToF ``camera``; None: the v1 section)."""
+    _, r, _ = _depth_arrays(results, camera)
     fig = _figure(6.0, 3.8)
     ax = _axes(fig, left=0.85, right=0.2, bottom=0.55, top=0.35)
     # one step-filled artist instead of one rectangle per bin; same bins and counts
     ax.hist(r, bins=min(60, max(10, int(np.sqrt(len(r))))), color="#2f6fb5", histtype="stepfilled")
     rms = float(np.sqrt(np.mean(r ** 2)))
     ax.axvline(0, color="#333", linewidth=0.8)
-    ax.set_title(f"Depth residuals: rms {rms:.3g} mm, {len(r)} samples")
+    ax.set_title(f"{camera + ': ' if camera else ''}Depth residuals: rms {rms:.3g} mm, {len(r)} samples")
     ax.set_xlabel("depth residual (mm)")
     ax.set_ylabel("samples")
     return _png(fig)
 
 
-def depth_vs_distance(results: dict[str, Any]) -> bytes:
-    d, r, _ = _depth_arrays(results)
+def depth_vs_distance(results: dict[str, Any], camera: str | None = None) -> bytes:
+    """Depth residual against distance (of a rig's ToF ``camera``; None: the v1 section)."""
+    d, r, _ = _depth_arrays(results, camera)
     ok = np.isfinite(d)
     if not ok.any():
         raise Skip("the depth_residuals section has no distance_mm")
@@ -382,7 +420,7 @@ def depth_vs_distance(results: dict[str, Any]) -> bytes:
     ax.axhline(0, color="#333", linewidth=0.8)
     ax.set_xlabel("distance (mm)")
     ax.set_ylabel("depth residual (mm)")
-    ax.set_title("Depth residual against distance")
+    ax.set_title(f"{camera + ': ' if camera else ''}Depth residual against distance")
     return _png(fig)
 
 
@@ -396,8 +434,16 @@ def distortion_map(results: dict[str, Any], camera: str) -> bytes:
         raise Skip(f"{camera}: no image size")
     u, v = np.meshgrid(np.linspace(0, w - 1, 64), np.linspace(0, h - 1, max(2, round(64 * h / w))))
     px = np.column_stack([u.ravel(), v.ravel()])
-    xy = undistort_pixels(px, cam)
-    ideal = np.column_stack([cam.fx * xy[:, 0] + cam.cx, cam.fy * xy[:, 1] + cam.cy])
+    if cam.lens_model == "fisheye":
+        # forward: the grid as ideal pinhole pixels, projected through the lens model (the
+        # OpenCV undistortion below is for opencv5/8 lenses only)
+        from ..geometry import project_points
+
+        rays = np.column_stack([(px[:, 0] - cam.cx) / cam.fx, (px[:, 1] - cam.cy) / cam.fy, np.ones(len(px))])
+        ideal, px = px, project_points(rays, cam)
+    else:
+        xy = undistort_pixels(px, cam)
+        ideal = np.column_stack([cam.fx * xy[:, 0] + cam.cx, cam.fy * xy[:, 1] + cam.cy])
     mag = np.hypot(*(px - ideal).T).reshape(u.shape)
     fig, ax, cax = _image_axes(w - 1, h - 1, colorbar=True)
     levels = np.linspace(0, max(float(np.nanmax(mag)), 1e-6), 15)
@@ -550,7 +596,15 @@ def make_plots(results: dict[str, Any], *, root: str | Path | None = None,
         add(f"distortion_{c}", f"Distortion magnitude: {c}", lambda c=c: distortion_map(results, c))
     add("rig3d", "Cameras and board poses", lambda: rig_3d(results))
     cams = results.get("cameras") or {}
-    if "tof" in cams or results.get("depth_model") or results.get("depth_residuals"):
+    from ..formats.results import is_rig, tof_cameras
+
+    if is_rig(results):
+        for c in tof_cameras(results):
+            add(f"depth_hist_{c}", f"Depth residual histogram: {c}", lambda c=c: depth_histogram(results, c))
+            add(f"depth_dist_{c}", f"Depth residual against distance: {c}", lambda c=c: depth_vs_distance(results, c))
+        if tof_cameras(results):
+            notes.append("ToF depth edges over RGB: omitted (not drawn for a rig file yet)")
+    elif "tof" in cams or results.get("depth_model") or results.get("depth_residuals"):
         add("depth_hist", "Depth residual histogram", lambda: depth_histogram(results))
         add("depth_dist", "Depth residual against distance", lambda: depth_vs_distance(results))
     if "rgb" in cams and "tof" in cams and (results.get("extrinsics") or {}).get("tof_to_rgb", {}).get("R"):

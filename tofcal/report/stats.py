@@ -59,7 +59,14 @@ def per_view_entry(view: str, residuals_px: np.ndarray, *, excluded: bool = Fals
 SUMMARY_SCHEMA = "tofcal.report"
 SUMMARY_SCHEMA_VERSION = 1
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+#: cv2.fisheye (Kannala-Brandt) coefficients of a ``fisheye`` camera.
+FISHEYE_DIST_NAMES = ("k1", "k2", "k3", "k4")
 ERROR_KEYS = ("rms_px", "mean_px", "median_px", "p95_px", "max_px")
+
+
+def dist_names(lens_model: str | None) -> tuple[str, ...]:
+    """Names of the distortion coefficients of a lens model, in the file's order."""
+    return FISHEYE_DIST_NAMES if lens_model == "fisheye" else DIST_NAMES
 
 
 def _f(x: Any) -> float | None:
@@ -190,8 +197,9 @@ def camera_params(cam: dict[str, Any]) -> list[dict[str, Any]]:
         rows.append({"name": "skew", "value": float(K[0, 1]), "se": _f(std.get("skew")), "unit": "px"})
     dist = list(np.ravel(cam.get("dist", [])))
     dstd = list(np.ravel(std.get("dist", []) or []))
-    for i, v in enumerate(dist[: len(DIST_NAMES)]):
-        rows.append({"name": DIST_NAMES[i], "value": float(v),
+    names = dist_names(cam.get("lens_model"))
+    for i, v in enumerate(dist[: len(names)]):
+        rows.append({"name": names[i], "value": float(v),
                      "se": _f(dstd[i]) if i < len(dstd) else None, "unit": ""})
     return rows
 
@@ -223,6 +231,41 @@ def extrinsics_params(ext: dict[str, Any]) -> dict[str, Any]:
             "t_norm_mm": float(np.linalg.norm(t)), "params": rows}
 
 
+def rig_extrinsics_params(ext: dict[str, Any]) -> dict[str, Any]:
+    """:func:`extrinsics_params` of a v2 (rig_view) extrinsics entry {to, R, t_mm, rvec,
+    std_rvec_deg, std_t_mm, std_rotation_deg}, plus ``to`` and ``rotation_angle_se_deg``."""
+    std = {}
+    if ext.get("std_rvec_deg") is not None:
+        std["rvec"] = np.radians(np.asarray(ext["std_rvec_deg"], float)).tolist()
+    if ext.get("std_t_mm") is not None:
+        std["t_mm"] = list(ext["std_t_mm"])
+    out = extrinsics_params({"R": ext["R"], "t_mm": ext["t_mm"], "std": std})
+    out["to"] = ext.get("to")
+    out["rotation_angle_se_deg"] = _f(ext.get("std_rotation_deg"))
+    return out
+
+
+def relative_transforms(view: dict[str, Any]) -> list[dict[str, Any]]:
+    """Between every two non-reference cameras of a :func:`tofcal.formats.results.rig_view`:
+    [{"from": b, "to": a, "R", "t_mm", "t_norm_mm", "rotation_angle_deg"}] with
+    X_a = R X_b + t, derived from both cameras' extrinsics (no standard errors: they need the
+    joint covariance of the two poses)."""
+    from ..geometry import compose, invert
+
+    ref = view["reference"]
+    names = [n for n, c in view["cameras"].items() if n != ref and c.get("extrinsics")]
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            ea, eb = view["cameras"][a]["extrinsics"], view["cameras"][b]["extrinsics"]
+            R, t = compose(*invert(np.asarray(ea["R"], float), np.asarray(ea["t_mm"], float)),
+                           np.asarray(eb["R"], float), np.asarray(eb["t_mm"], float))
+            p = extrinsics_params({"R": R, "t_mm": t})
+            out.append({"from": b, "to": a, "R": p["R"], "t_mm": p["t_mm"], "t_norm_mm": p["t_norm_mm"],
+                        "rotation_angle_deg": p["rotation_angle_deg"]})
+    return out
+
+
 def rotation_diff_deg(R_a: Any, R_b: Any) -> float:
     """Angle (deg) of R_a R_b^T, accurate for tiny angles too (rotation vector, not arccos of the trace)."""
     from ..geometry import rvec_from_R
@@ -231,10 +274,25 @@ def rotation_diff_deg(R_a: Any, R_b: Any) -> float:
     return float(np.degrees(np.linalg.norm(rvec_from_R(dR))))
 
 
-def depth_residual_arrays(results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(distance_mm (M,), residual_mm (M,), view per sample) from ``depth_residuals``."""
+def _depth_entries(results: dict[str, Any], camera: str | None) -> list[dict[str, Any]]:
+    """The depth residual entries of ``camera`` (a ToF camera), or with None the v1 list (or,
+    in the rig layout, the entries of every ToF camera)."""
+    from ..formats.results import depth_residuals_by_camera
+
+    if camera is not None:
+        return depth_residuals_by_camera(results).get(camera, [])
+    dr = results.get("depth_residuals")
+    if isinstance(dr, dict):
+        return [e for v in dr.values() for e in v or []]
+    return dr or []
+
+
+def depth_residual_arrays(results: dict[str, Any], camera: str | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(distance_mm (M,), residual_mm (M,), view per sample) from ``depth_residuals``
+    (``camera``: of that ToF camera, in either layout; None: the v1 list)."""
     d, r, v = [], [], []
-    for e in results.get("depth_residuals", []) or []:
+    for e in _depth_entries(results, camera):
         dd = np.asarray(e.get("distance_mm", []), float).ravel()
         rr = np.asarray(e.get("residual_mm", []), float).ravel()
         n = min(len(dd), len(rr))
@@ -246,11 +304,28 @@ def depth_residual_arrays(results: dict[str, Any]) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(d), np.concatenate(r), v
 
 
-def depth_summary(results: dict[str, Any]) -> dict[str, Any] | None:
-    """Depth model parameters with SEs and the depth-to-plane residual statistics."""
-    dm = results.get("depth_model")
-    dist, res, _ = depth_residual_arrays(results)
-    stored = _f((results.get("stereo") or {}).get("depth_residual_mm"))
+def depth_summary(results: dict[str, Any], camera: str | None = None) -> dict[str, Any] | None:
+    """Depth model parameters with SEs and the depth-to-plane residual statistics.
+
+    camera : a ToF camera (its ``depth_model`` in either layout, :func:`tofcal.formats.results.rig_view`;
+        the stored rms from ``rig_stats.depth_residual_mm.<camera>``, else ``stereo``); None:
+        the v1 top-level ``depth_model``.
+    """
+    if camera is None:
+        dm = results.get("depth_model")
+        depth_kind = results.get("depth_kind")
+        stored = _f((results.get("stereo") or {}).get("depth_residual_mm"))
+    else:
+        from ..formats.results import rig_view
+
+        block = rig_view(results)["cameras"].get(camera)
+        if block is None or block.get("kind") != "tof":
+            return None
+        dm, depth_kind = block.get("depth_model"), block.get("depth_kind")
+        by_cam = (results.get("rig_stats") or {}).get("depth_residual_mm")
+        stored = _f(by_cam.get(camera)) if isinstance(by_cam, dict) else \
+            _f((results.get("stereo") or {}).get("depth_residual_mm"))
+    dist, res, _ = depth_residual_arrays(results, camera)
     if dm is None and not len(res) and stored is None:
         return None
     dm = dm or {}
@@ -265,7 +340,7 @@ def depth_summary(results: dict[str, Any]) -> dict[str, Any] | None:
     out: dict[str, Any] = {"kind": dm.get("kind"), "params": params,
                            "estimated": bool(dm.get("estimated", True)),
                            "valid_range_mm": dm.get("valid_range_mm"),
-                           "depth_kind": results.get("depth_kind"),
+                           "depth_kind": depth_kind,
                            "stored_residual_rms_mm": stored}
     ok = np.isfinite(res)
     if ok.any():
@@ -280,15 +355,16 @@ def depth_summary(results: dict[str, Any]) -> dict[str, Any] | None:
     return out
 
 
-def depth_per_view(results: dict[str, Any]) -> list[dict[str, Any]]:
+def depth_per_view(results: dict[str, Any], camera: str | None = None) -> list[dict[str, Any]]:
     """Per-view depth residuals: from ``depth_residuals`` when present, else the ``views`` extras
-    (depth_rms_mm, depth_mean_mm, depth_samples, plane_rms_mm) that calibrate stores."""
+    (depth_rms_mm, depth_mean_mm, depth_samples, plane_rms_mm) that calibrate stores.
+    ``camera``: the residuals of that ToF camera only (the views' extras are the v1 ToF camera's)."""
     rows = []
     by_view: dict[str, np.ndarray] = {}
-    for e in results.get("depth_residuals", []) or []:
+    for e in _depth_entries(results, camera):
         r = np.asarray(e.get("residual_mm", []), float).ravel()
         by_view[str(e.get("view", ""))] = r[np.isfinite(r)]
-    extras = {str(v.get("view")): v for v in results.get("views", []) or []}
+    extras = {str(v.get("view")): v for v in results.get("views", []) or []} if camera is None else {}
     for view in list(by_view) + [v for v in extras if v not in by_view]:
         v = extras.get(view, {})
         r = by_view.get(view)
@@ -301,12 +377,8 @@ def depth_per_view(results: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def stereo_errors(results: dict[str, Any]) -> dict[str, Any] | None:
-    """Pooled reprojection error over both cameras (what cv2.stereoCalibrate returns as RMS)."""
-    if results.get("kind") != "stereo" and "stereo" not in results:
-        return None
-    st = results.get("stereo") or {}
-    cams = [c for c in ("rgb", "tof") if c in results.get("cameras", {})]
+def _pooled_errors(results: dict[str, Any], cams: list[str], stored: dict[str, Any]) -> dict[str, Any]:
+    """Reprojection error pooled over the points of ``cams``; ``stored``: the file's figures."""
     res = [e["residuals_px"] for c in cams for e in camera_residuals(results, c)]
     if res:
         s = _clean_stats(error_stats(np.concatenate(res)))
@@ -318,18 +390,62 @@ def stereo_errors(results: dict[str, Any]) -> dict[str, Any] | None:
         if pooled["rms_px"] is not None:
             s.update(rms_px=pooled["rms_px"], mean_px=pooled["mean_px"], **{"from": "per_view"})
         else:
-            s.update(rms_px=_f(st.get("rms_px")), mean_px=_f(st.get("mean_px")), **{"from": "stored"})
-    s["stored_rms_px"] = _f(st.get("rms_px"))
-    s["stored_mean_px"] = _f(st.get("mean_px"))
+            s.update(rms_px=_f(stored.get("rms_px")), mean_px=_f(stored.get("mean_px")), **{"from": "stored"})
+    s["stored_rms_px"] = _f(stored.get("rms_px"))
+    s["stored_mean_px"] = _f(stored.get("mean_px"))
     s["cameras"] = cams
     return s
 
 
+def stereo_errors(results: dict[str, Any]) -> dict[str, Any] | None:
+    """Pooled reprojection error over both cameras (what cv2.stereoCalibrate returns as RMS)."""
+    if results.get("kind") != "stereo" and "stereo" not in results:
+        return None
+    cams = [c for c in ("rgb", "tof") if c in results.get("cameras", {})]
+    return _pooled_errors(results, cams, results.get("stereo") or {})
+
+
+def rig_errors(results: dict[str, Any]) -> dict[str, Any] | None:
+    """Reprojection error pooled over every camera of a rig file (``rig_stats``); None otherwise."""
+    from ..formats.results import is_rig, rig_view
+
+    if not is_rig(results):
+        return None
+    return _pooled_errors(results, list(rig_view(results)["cameras"]), results.get("rig_stats") or {})
+
+
+def rig_summary(results: dict[str, Any]) -> dict[str, Any]:
+    """The N-camera part of a rig file's summary: reference, camera order, each camera's
+    extrinsics to the reference (:func:`rig_extrinsics_params`), the derived transforms
+    between the other cameras (:func:`relative_transforms`), pooled errors and per ToF camera
+    the depth summary with its per-view rows."""
+    from ..formats.results import rig_view
+
+    view = rig_view(results)
+    ref = view["reference"]
+    depth = {}
+    for n, c in view["cameras"].items():
+        if c["kind"] == "tof":
+            d = depth_summary(results, n)
+            if d is not None:
+                depth[n] = {**d, "per_view": depth_per_view(results, n)}
+    return {"reference": ref, "cameras": list(view["cameras"]),
+            "kinds": {n: c["kind"] for n, c in view["cameras"].items()},
+            "extrinsics": {n: rig_extrinsics_params(c["extrinsics"]) for n, c in view["cameras"].items()
+                           if n != ref and c.get("extrinsics")},
+            "relative": relative_transforms(view), "errors": rig_errors(results), "depth": depth}
+
+
 def summarize(results: dict[str, Any], *, source: str = "") -> dict[str, Any]:
     """The report summary of a results dict (also the --json output; docs/report.md)."""
+    from ..formats.results import is_rig, rig_view
+
     notes: list[str] = []
     cams: dict[str, Any] = {}
-    for name, cam in (results.get("cameras") or {}).items():
+    rig = is_rig(results)
+    order = list(rig_view(results)["cameras"]) if rig else list(results.get("cameras") or {})
+    for name in order:
+        cam = results["cameras"][name]
         errs = camera_errors(results, name)
         if errs["from"] != "residuals":
             notes.append(f"{name}: no 'residuals' section in the results file: median, p95, max and "
@@ -341,21 +457,25 @@ def summarize(results: dict[str, Any], *, source: str = "") -> dict[str, Any]:
         cams[name] = {"image_size": list(cam.get("image_size", [0, 0])),
                       "lens_model": cam.get("lens_model", ""), "errors": errs,
                       "per_view": per_view_table(results, name), "params": camera_params(cam)}
+        if rig:
+            cams[name]["kind"] = rig_view(results)["cameras"][name]["kind"]
     out: dict[str, Any] = {
         "schema": SUMMARY_SCHEMA, "schema_version": SUMMARY_SCHEMA_VERSION,
         "source": source, "kind": results.get("kind"),
         "source_format": results.get("source_format", "tofcal"),
         "board": (results.get("board") or {}).get("spec"),
         "cameras": cams, "stereo": stereo_errors(results),
-        "extrinsics": None, "depth": depth_summary(results), "notes": notes,
+        "extrinsics": None, "depth": None if rig else depth_summary(results), "notes": notes,
         "solve_warnings": [str(w) for w in ((results.get("solve") or {}).get("warnings") or [])],
-        "depth_per_view": depth_per_view(results),
+        "depth_per_view": [] if rig else depth_per_view(results),
         "provenance": {k: (results.get("provenance") or {}).get(k)
                        for k in ("tofcal_version", "time_utc", "command_line")},
     }
     ext = (results.get("extrinsics") or {}).get("tof_to_rgb")
     if ext and ("R" in ext or "rvec" in ext):
         out["extrinsics"] = extrinsics_params(ext)
+    if rig:
+        out["rig"] = rig_summary(results)
     return out
 
 

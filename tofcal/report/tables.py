@@ -85,6 +85,9 @@ def error_table(summary: dict[str, Any]) -> Table:
     st = summary.get("stereo")
     if st:
         t.add(_err_row("stereo", {**st, "n_views": "-"}))
+    rig = (summary.get("rig") or {}).get("errors")
+    if rig:
+        t.add(_err_row("rig (all cameras)", {**rig, "n_views": "-"}))
     if sources - {"residuals"}:
         t.note += (" '-': needs the results file's 'residuals' section (rms and mean then come from the "
                    "per-view entries).")
@@ -107,11 +110,17 @@ def per_view_tables(summary: dict[str, Any]) -> list[Table]:
     return out
 
 
-def depth_view_table(summary: dict[str, Any]) -> Table | None:
-    rows = summary.get("depth_per_view") or []
+def depth_view_table(summary: dict[str, Any], camera: str | None = None) -> Table | None:
+    """Per-view depth residuals: the v1 ToF camera's, or (``camera``) a rig's ToF camera's."""
+    if camera is None:
+        rows = summary.get("depth_per_view") or []
+        key, title = "per_view_depth", "Per view: depth residuals (mm)"
+    else:
+        rows = summary["rig"]["depth"][camera].get("per_view") or []
+        key, title = f"per_view_depth_{camera}", f"Per view: depth residuals of {camera} (mm)"
     if not rows:
         return None
-    t = Table("per_view_depth", "Per view: depth residuals (mm)",
+    t = Table(key, title,
               ["view", "rms mm", "mean mm", "samples", "plane fit rms mm"],
               note="depth residual: measured - predicted depth of the board plane; plane fit: a plane "
                    "fitted to the view's depth points alone.")
@@ -125,6 +134,8 @@ def param_table(summary: dict[str, Any]) -> Table:
     for name, cam in summary["cameras"].items():
         w, h = cam["image_size"]
         t.add([name, "image size", f"{w} x {h}", "px"], "dim")
+        if cam.get("kind"):  # a rig's camera
+            t.add([name, "kind, lens model", f"{cam['kind']}, {cam.get('lens_model') or '-'}", ""], "dim")
         for p in cam["params"]:
             t.add([name, p["name"], fmt_se(p["value"], p["se"]), p["unit"]])
     return t
@@ -143,11 +154,48 @@ def extrinsics_table(summary: dict[str, Any]) -> Table | None:
     return t
 
 
-def depth_table(summary: dict[str, Any]) -> Table | None:
-    d = summary.get("depth")
+def rig_extrinsics_table(summary: dict[str, Any]) -> Table | None:
+    """A rig: every camera's pose to the reference, one row per pair (reference <- camera)."""
+    rig = summary.get("rig")
+    if not rig or not rig["extrinsics"]:
+        return None
+    ref = rig["reference"]
+    t = Table("extrinsics_rig", f"Extrinsics to the reference camera {ref} (X_{ref} = R X_camera + t), "
+                                "value +- SE",
+              ["pair", "tx mm", "ty mm", "tz mm", "|t| mm", "rotation deg", "rx deg", "ry deg", "rz deg"],
+              note="rotation: the angle of R, its SE the solve's std_rotation_deg; r = Rodrigues vector of R "
+                   "in degrees; t in mm.")
+    for name, e in rig["extrinsics"].items():
+        p = {q["name"]: q for q in e["params"]}
+        t.add([f"{name} -> {ref}", *(fmt_se(p[k]["value"], p[k]["se"]) for k in ("tx_mm", "ty_mm", "tz_mm")),
+               fmt(e["t_norm_mm"]), fmt_se(e["rotation_angle_deg"], e.get("rotation_angle_se_deg")),
+               *(fmt_se(p[k]["value"], p[k]["se"]) for k in ("rx_deg", "ry_deg", "rz_deg"))])
+    return t
+
+
+def relative_table(summary: dict[str, Any]) -> Table | None:
+    """A rig: the transforms between every two non-reference cameras, derived from their poses."""
+    rows = (summary.get("rig") or {}).get("relative") or []
+    if not rows:
+        return None
+    t = Table("relative", "Between the other cameras (derived from the extrinsics; X_to = R X_from + t)",
+              ["pair", "tx mm", "ty mm", "tz mm", "|t| mm", "rotation deg"],
+              note="Composed from both cameras' extrinsics to the reference; no standard errors (they need the "
+                   "joint covariance of the two poses).")
+    for r in rows:
+        t.add([f"{r['from']} -> {r['to']}", *(fmt(v) for v in r["t_mm"]), fmt(r["t_norm_mm"]),
+               fmt(r["rotation_angle_deg"])])
+    return t
+
+
+def depth_table(summary: dict[str, Any], camera: str | None = None) -> Table | None:
+    """The depth model and residuals: the v1 ToF camera's, or (``camera``) a rig's ToF camera's."""
+    d = summary.get("depth") if camera is None else summary["rig"]["depth"].get(camera)
     if not d:
         return None
-    t = Table("depth", f"Depth model ({d.get('kind') or '-'}, depth kind {d.get('depth_kind') or '-'})",
+    of = "" if camera is None else f" of {camera}"
+    t = Table("depth" if camera is None else f"depth_{camera}",
+              f"Depth model{of} ({d.get('kind') or '-'}, depth kind {d.get('depth_kind') or '-'})",
               ["quantity", "value", "unit"], note="z = scale * z_measured + offset_mm")
     if not d.get("estimated", True):
         t.add(["depth model", "not estimated (calibrated without depth residuals): identity", ""], "dim")
@@ -199,9 +247,12 @@ def gate_table(gates: list[dict[str, Any]]) -> Table | None:
 
 def report_tables(summary: dict[str, Any]) -> list[Table]:
     """Every table of the report, in display order."""
+    tofs = list((summary.get("rig") or {}).get("depth") or {})
     tables: list[Table | None] = [error_table(summary), *per_view_tables(summary), depth_view_table(summary),
+                                  *(depth_view_table(summary, c) for c in tofs),
                                   param_table(summary),
-                                  extrinsics_table(summary), depth_table(summary),
+                                  extrinsics_table(summary), rig_extrinsics_table(summary), relative_table(summary),
+                                  depth_table(summary), *(depth_table(summary, c) for c in tofs),
                                   *comparison_tables(summary.get("comparisons", [])),
                                   gate_table(summary.get("gates", []))]
     return [t for t in tables if t is not None]
