@@ -30,7 +30,8 @@ def test_parse_grammar():
     assert (g.metric, g.camera, g.limit, g.relative) == ("t_mm", None, 2.0, False)
     assert parse_gate("stereo.rms_px>+0.05").signed
     assert parse_gate("tof.proj_px>1e-1").limit == pytest.approx(0.1)
-    for bad in ("rms_px<1", "rms>1", "rgb.t_mm>1", "t_mm>+5%", "proj_px>1%", "rms_px>", "rms_px>abc%"):
+    for bad in ("rms_px<1", "rms>1", "rgb.t_mmm>1", "t_mm>+5%", "tof.t_mm>+5%", "proj_px>1%", "rms_px>",
+                "rms_px>abc%"):
         with pytest.raises(UsageError):
             parse_gate(bad)
 

@@ -651,3 +651,131 @@ def test_coverage_points_of_a_rig_camera_from_the_poses():
     R, t = compose(*invert(T[:3, :3], T[:3, 3]), np.asarray(v["R_left_board"]), np.asarray(v["t_left_board_mm"]))
     np.testing.assert_allclose(p, project_points(obj @ R.T + t, CameraModel.from_dict(d["cameras"]["tof"])))
     assert len(coverage_points(d, "left")) == 2 * len(obj)
+
+
+# --------------------------------------------------------------------------------------
+# gates and baselines
+
+def _moved(d: dict, *, dfx_left: float = 0.0, dt_tof=(0.0, 0.0, 0.0), drot_tof_deg: float = 0.0) -> dict:
+    """A copy with left's fx shifted, the ToF camera moved and turned about z (in the left frame)."""
+    d = copy.deepcopy(d)
+    d["cameras"]["left"]["K"][0][0] += dfx_left
+    ext = d["cameras"]["tof"]["extrinsics"]
+    R = R_from_rvec([0.0, 0.0, np.radians(drot_tof_deg)]) @ np.asarray(ext["R"])
+    ext.update(R=R.tolist(), rvec=rvec_from_R(R).tolist(), t_mm=(np.asarray(ext["t_mm"]) + dt_tof).tolist())
+    return validate(d)
+
+
+def test_gate_grammar_takes_camera_poses_and_depth():
+    from tofcal.errors import UsageError
+    from tofcal.report.gates import parse_gate
+
+    assert (parse_gate("left.fx>0.5%").camera, parse_gate("left.fx>0.5%").metric) == ("left", "fx")
+    g = parse_gate("tof.t_mm>2")
+    assert (g.camera, g.metric, g.relative) == ("tof", "t_mm", False)
+    assert (parse_gate("right.rotation_deg>0.1").camera, parse_gate("right.rotation_deg>0.1").metric) == \
+        ("right", "rotation_deg")
+    assert parse_gate("tof.depth_scale>0.001").camera == "tof"
+    assert parse_gate("rig.rms_px>+10%").camera is None
+    for bad in ("right.rotation_deg>1%", "tof.t_mm>+5%", "left.rotation>1"):
+        with pytest.raises(UsageError):
+            parse_gate(bad)
+
+
+def test_gates_on_rig_cameras_pass_and_fail():
+    from tofcal.report.gates import evaluate_gates
+
+    base = rig_results()
+    gates = ["left.fx>0.2%", "tof.t_mm>2", "right.rotation_deg>0.01", "tof.rotation_deg>0.05", "rig.rms_px>+10%",
+             "tof.depth_offset_mm>0.5"]
+    same = evaluate_gates(gates, _moved(base), base)
+    assert all(g["passed"] for g in same), [g for g in same if not g["passed"]]
+    moved = _moved(base, dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0), drot_tof_deg=0.1)
+    got = {g["metric"]: g for g in evaluate_gates(gates, moved, base)}
+    assert {m: g["passed"] for m, g in got.items()} == {
+        "left.fx": False, "tof.t_mm": False, "right.rotation_deg": True, "tof.rotation_deg": False,
+        "rig.rms_px": True, "tof.depth_offset_mm": True}
+    assert got["tof.t_mm"]["change"] == pytest.approx(3.0)
+    assert got["tof.rotation_deg"]["change"] == pytest.approx(0.1)
+    assert got["left.fx"]["change"] == pytest.approx(300.0 / 1000.5)
+    # just inside the limits
+    near = _moved(base, dfx_left=1.9, dt_tof=(0.0, 1.9, 0.0), drot_tof_deg=0.04)
+    assert all(g["passed"] for g in evaluate_gates(gates, near, base))
+
+
+def test_bare_pose_and_depth_gates_cover_every_rig_camera_and_missing_cameras_fail():
+    from tofcal.report.gates import evaluate_gates
+
+    base = rig_results()
+    moved = _moved(base, dt_tof=(3.0, 0.0, 0.0))
+    got = {g["metric"]: g["passed"] for g in evaluate_gates(["t_mm>2", "depth_scale>0.01", "r_deg>0.5"], moved, base)}
+    assert got == {"right.t_mm": True, "tof.t_mm": False, "tof.depth_scale": True, "right.r_deg": True,
+                   "tof.r_deg": True}
+    res = evaluate_gates(["middle.fx>1%", "middle.t_mm>1", "middle.depth_scale>1", "right.depth_scale>1"], moved, base)
+    assert not any(g["passed"] for g in res)
+    assert "no camera 'middle'" in res[0]["note"] and "camera 'middle' missing in ours" in res[1]["note"]
+    # a baseline of another reference camera: poses not comparable, the gate fails
+    other = copy.deepcopy(base)
+    other["rig"]["reference"] = "right"
+    other["cameras"]["right"]["extrinsics"] = {"to": "right", "R": np.eye(3).tolist(), "t_mm": [0.0] * 3}
+    for n in ("left", "tof"):
+        other["cameras"][n]["extrinsics"]["to"] = "right"
+    (g,) = evaluate_gates(["tof.t_mm>100"], base, validate(other))
+    assert not g["passed"] and "reference cameras differ" in g["note"]
+
+
+def test_v1_gate_semantics_unchanged_and_camera_pose_gates_on_v1():
+    from tofcal.report.gates import evaluate_gates
+
+    base = stereo_v1()
+    ours = copy.deepcopy(base)
+    ours["extrinsics"]["tof_to_rgb"]["t_mm"][0] += 2.5
+    v2 = _rig_v2_of(ours)
+    for o in (ours, v2):
+        got = {g["metric"]: g for g in evaluate_gates(["t_mm>2", "tof.t_mm>2", "rgb.t_mm>0.001", "r_deg>0.1"], o, base)}
+        assert list(got) == ["t_mm", "tof.t_mm", "rgb.t_mm", "r_deg"]
+        assert got["t_mm"]["change"] == pytest.approx(2.5) and got["tof.t_mm"]["change"] == pytest.approx(2.5)
+        assert [g["passed"] for g in got.values()] == [False, False, True, True]
+
+
+def test_cli_gates_on_rig_files(tmp_path, run_cli):
+    from tofcal.formats.results import write_results
+
+    base = write_results(tmp_path / "golden.json", rig_results())
+    ok = write_results(tmp_path / "ok.json", _moved(rig_results(), dfx_left=0.5))
+    bad = write_results(tmp_path / "bad.json", _moved(rig_results(), dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0)))
+    gates = ["--fail-if", "left.fx>0.2%", "--fail-if", "tof.t_mm>2"]
+    code, out, err = run_cli("report", ok, "--baseline", base, *gates)
+    assert code == 0, err
+    code, out, err = run_cli("report", bad, "--baseline", base, *gates)
+    assert code == 3 and "2 of 2 regression gates failed" in err
+    assert {line.split()[1] for line in out.splitlines() if "FAIL" in line.split()} == {"left.fx", "tof.t_mm"}
+    code, _, err = run_cli("report", ok, "--fail-if", "tof.t_mm>2")
+    assert code == 2 and "pass --baseline" in err
+
+
+def test_compare_rig_files_by_camera_name():
+    from tofcal.report.baseline import compare
+
+    base = rig_results()
+    ours = _moved(base, dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0))
+    ours["rig"]["cameras"] = ["left", "tof", "right"]  # order does not matter, names do
+    rows = {r["key"]: r for r in compare(ours, base)["rows"]}
+    assert rows["left.fx"]["diff"] == pytest.approx(3.0)
+    assert rows["tof.t_mm"]["diff"] == pytest.approx(3.0) and rows["tof.tz_mm"]["diff"] == pytest.approx(3.0)
+    assert rows["right.t_mm"]["diff"] == 0.0 and rows["right.rotation_deg"]["diff"] == pytest.approx(0.0, abs=1e-12)
+    assert rows["tof.tz_mm"]["se_combined"] == pytest.approx(np.hypot(0.3, 0.3))
+    assert rows["tof.depth.offset_mm"]["diff"] == 0.0 and "rig.rms_px" in rows
+    assert "left.t_mm" not in rows  # the reference has no pose to compare
+
+
+def test_v1_stereo_baseline_against_a_v2_stereo_file_as_before():
+    from tofcal.report.baseline import compare
+
+    base = stereo_v1()
+    ours = copy.deepcopy(base)
+    ours["cameras"]["rgb"]["K"][0][2] += 0.5
+    ours["extrinsics"]["tof_to_rgb"]["t_mm"][1] += 1.0
+    assert compare(_rig_v2_of(ours), base) == compare(ours, base)
+    rows = {r["key"]: r for r in compare(_rig_v2_of(ours), base)["rows"]}
+    assert rows["t_mm"]["diff"] == pytest.approx(1.0) and rows["rgb.cx"]["diff"] == pytest.approx(0.5)

@@ -191,6 +191,51 @@ def _row(quantity: str, ours: Any, base: Any, se_a: Any = None, se_b: Any = None
             "diff_in_se": diff / se if se else None}
 
 
+def _rig_rows(ours: dict[str, Any], base: dict[str, Any], pairs: list[tuple[str, str]], notes: list[str]
+              ) -> list[dict[str, Any] | None]:
+    """Rows of a comparison where either file is a rig: the pooled ``rig`` errors, each matched
+    camera's pose to the reference camera (``CAMERA.rx_deg`` .. ``CAMERA.tz_mm`` with SEs,
+    ``CAMERA.rotation_deg``, ``CAMERA.t_mm``) and each ToF camera's depth model
+    (``CAMERA.depth.scale`` ...). Cameras are matched by name (:func:`match_cameras`)."""
+    from ..formats.results import rig_view
+    from .stats import rig_errors, rig_extrinsics_params, rotation_diff_deg
+
+    rows: list[dict[str, Any] | None] = []
+    ra, rb = rig_errors(ours), rig_errors(base)
+    if ra and rb:
+        for k in ("rms_px", "mean_px"):
+            rows.append(_row(f"rig.{k}", ra.get(k), rb.get(k), unit="px"))
+    va, vb = rig_view(ours), rig_view(base)
+    same_ref = va["reference"] == vb["reference"]
+    if not same_ref:
+        notes.append(f"poses not compared: the reference cameras differ ({va['reference']!r} in ours, "
+                     f"{vb['reference']!r} in the baseline).")
+    for a, b in pairs:
+        ca, cb = va["cameras"][a], vb["cameras"][b]
+        if same_ref and a == b and a != va["reference"] and ca.get("extrinsics") and cb.get("extrinsics"):
+            ea, eb = rig_extrinsics_params(ca["extrinsics"]), rig_extrinsics_params(cb["extrinsics"])
+            for p, q in zip(ea["params"], eb["params"]):
+                rows.append(_row(f"{a}.{p['name']}", p["value"], q["value"], p["se"], q["se"], p["unit"]))
+            rows.append({"quantity": f"{a}.rotation_deg (rotation between the two R)", "key": f"{a}.rotation_deg",
+                         "unit": "deg", "ours": None, "baseline": None, "se_combined": None, "diff_in_se": None,
+                         "diff": rotation_diff_deg(ea["R"], eb["R"])})
+            rows.append({"quantity": f"{a}.t_mm (|t_ours - t_baseline|)", "key": f"{a}.t_mm", "unit": "mm",
+                         "ours": None, "baseline": None, "se_combined": None, "diff_in_se": None,
+                         "diff": float(np.linalg.norm(np.subtract(ea["t_mm"], eb["t_mm"])))})
+        if ca["kind"] == "tof" and cb["kind"] == "tof":
+            da, db = depth_summary(ours, a), depth_summary(base, b)
+            if da and db:
+                pa = {p["name"]: p for p in da["params"]}
+                pb = {p["name"]: p for p in db["params"]}
+                for n in ("scale", "offset_mm"):
+                    if n in pa and n in pb:
+                        rows.append(_row(f"{a}.depth.{n}", pa[n]["value"], pb[n]["value"], pa[n]["se"],
+                                         pb[n]["se"], pa[n]["unit"]))
+                rows.append(_row(f"{a}.depth.residual_rms_mm", da.get("residual_rms_mm"), db.get("residual_rms_mm"),
+                                 unit="mm"))
+    return rows
+
+
 def compare(ours: dict[str, Any], base: dict[str, Any], *, label: str = "baseline") -> dict[str, Any]:
     """Compare two results dicts quantity by quantity (see module docstring)."""
     rows: list[dict[str, Any] | None] = []
@@ -229,6 +274,13 @@ def compare(ours: dict[str, Any], base: dict[str, Any], *, label: str = "baselin
     if sa and sb:
         for k in ("rms_px", "mean_px"):
             rows.append(_row(f"stereo.{k}", sa.get(k), sb.get(k), unit="px"))
+    from ..formats.results import is_rig
+
+    if is_rig(ours) or is_rig(base):
+        rows += _rig_rows(ours, base, pairs, notes)
+        return {"label": label, "source_format": base.get("source_format", "tofcal"),
+                "rows": [r for r in rows if r is not None], "notes": notes,
+                "camera_pairs": [list(p) for p in pairs]}
     xa = (ours.get("extrinsics") or {}).get("tof_to_rgb")
     xb = (base.get("extrinsics") or {}).get("tof_to_rgb")
     if xa and xb:

@@ -9,12 +9,19 @@ Grammar of one gate: ``METRIC>LIMIT`` where LIMIT is
   value itself exceeds X.
 
 METRIC is ``[CAMERA.]NAME``: rms_px, mean_px, fx, fy, cx, cy, k1..k6 and proj_px take a camera
-(``rgb.rms_px``; a bare name gates every camera of our results); ``stereo.rms_px``,
-``stereo.mean_px``, t_mm, r_deg, depth_scale, depth_offset_mm, depth_residual_mm take none.
-t_mm (norm of the translation difference), r_deg (angle of the rotation difference) and
-proj_px (max projection difference over the image, :func:`tofcal.report.baseline.projection_diff`)
-and proj_cov_px (the same, only inside the convex hull of our calibration's board points)
-are differences in themselves: they need a baseline and an absolute limit.
+(``rgb.rms_px``, ``left.fx``; a bare name gates every camera of our results); ``stereo.rms_px``,
+``stereo.mean_px``, ``rig.rms_px``, ``rig.mean_px`` take none. t_mm, r_deg (= rotation_deg),
+depth_scale, depth_offset_mm, depth_residual_mm take a camera or none: with a camera
+(``tof.t_mm``, ``right.rotation_deg``, ``tof.depth_scale``) they are that camera's pose to
+the reference camera / that ToF camera's depth model, in any layout
+(:func:`tofcal.formats.results.rig_view`); bare, they are the v1 ToF->RGB pair and depth
+model of a stereo file, and every non-reference camera / every ToF camera of a rig file.
+t_mm (norm of the translation difference), r_deg / rotation_deg (angle of the rotation
+difference) and proj_px (max projection difference over the image,
+:func:`tofcal.report.baseline.projection_diff`) and proj_cov_px (the same, only inside the
+convex hull of our calibration's board points) are differences in themselves: they need a
+baseline and an absolute limit. Pose differences need both files to have the same
+reference camera.
 
 A gate that cannot be evaluated (metric missing from our results or the baseline) fails:
 a CI gate never passes by default.
@@ -33,12 +40,15 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, UsageError
-from .stats import DIST_NAMES, camera_errors, depth_summary, stereo_errors
+from .stats import DIST_NAMES, camera_errors, depth_summary, dist_names, rig_errors, stereo_errors
 
 CAMERA_METRICS = ("rms_px", "mean_px", "fx", "fy", "cx", "cy", *DIST_NAMES, "proj_px", "proj_cov_px")
-GLOBAL_METRICS = ("stereo.rms_px", "stereo.mean_px", "t_mm", "r_deg", "depth_scale", "depth_offset_mm",
-                  "depth_residual_mm")
-DIFF_METRICS = ("t_mm", "r_deg", "proj_px", "proj_cov_px")
+#: with a camera: its pose to the reference camera; bare: the v1 pair (every other camera of a rig)
+POSE_METRICS = ("t_mm", "r_deg", "rotation_deg")
+#: with a camera: that ToF camera's depth model; bare: the v1 one (every ToF camera of a rig)
+DEPTH_METRICS = ("depth_scale", "depth_offset_mm", "depth_residual_mm")
+GLOBAL_METRICS = ("stereo.rms_px", "stereo.mean_px", "rig.rms_px", "rig.mean_px", *POSE_METRICS, *DEPTH_METRICS)
+DIFF_METRICS = ("t_mm", "r_deg", "rotation_deg", "proj_px", "proj_cov_px")
 _GATE_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_.]*)\s*>\s*(\+)?\s*(\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)\s*(%)?\s*$")
 GATE_FORM = "METRIC>+P% | METRIC>P% | METRIC>+X | METRIC>X (e.g. rms_px>+10%, rgb.fx>0.5%, t_mm>2)"
 
@@ -69,9 +79,10 @@ def parse_gate(text: str) -> Gate:
     if name not in GLOBAL_METRICS and "." in name:
         camera, metric = name.split(".", 1)
     if not ((camera is None and (metric in CAMERA_METRICS or metric in GLOBAL_METRICS))
-            or (camera is not None and metric in CAMERA_METRICS)):
+            or (camera is not None and metric in CAMERA_METRICS + POSE_METRICS + DEPTH_METRICS)):
         raise UsageError(f"bad gate {text!r}: unknown metric {name!r}; known: "
-                         f"{', '.join(CAMERA_METRICS + GLOBAL_METRICS)} (camera metrics as CAMERA.NAME too)")
+                         f"{', '.join(CAMERA_METRICS + GLOBAL_METRICS)} (camera metrics, pose and depth "
+                         "metrics as CAMERA.NAME too)")
     if metric in DIFF_METRICS and pct:
         raise UsageError(f"bad gate {text!r}: {metric} is a difference, give an absolute limit (e.g. {metric}>2)")
     return Gate(text=text.strip(), metric=metric, camera=camera, limit=float(num), relative=bool(pct),
@@ -106,20 +117,23 @@ def _value(results: dict[str, Any], metric: str, camera: str | None) -> float | 
         if camera not in results.get("cameras", {}):
             return None
         return camera_errors(results, camera).get(metric)
-    if metric.startswith("stereo."):
-        s = stereo_errors(results)
+    if metric.startswith("stereo.") or metric.startswith("rig."):
+        s = stereo_errors(results) if metric.startswith("stereo.") else rig_errors(results)
         return None if s is None else s.get(metric.split(".", 1)[1])
-    if camera:
+    if camera and metric not in DEPTH_METRICS:
         cam = results.get("cameras", {}).get(camera)
         if cam is None:
             return None
         K = np.asarray(cam["K"], float)
         if metric in ("fx", "fy", "cx", "cy"):
             return float({"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}[metric])
-        i = DIST_NAMES.index(metric)
+        names = dist_names(cam.get("lens_model"))  # a fisheye camera's k3 is its third coefficient
+        if metric not in names:
+            return None
+        i = names.index(metric)
         dist = list(np.ravel(cam.get("dist", [])))
         return float(dist[i]) if i < len(dist) else None
-    d = depth_summary(results)
+    d = depth_summary(results, camera)
     if d is None:
         return None
     if metric == "depth_residual_mm":
@@ -148,6 +162,8 @@ def _difference(ours: dict[str, Any], base: dict[str, Any], metric: str, camera:
             return projection_diff(ca, cb, region_px=region)["max_px"], ""
         except InputError as e:
             return None, str(e)
+    if camera is not None:  # a camera's pose to the reference camera, any layout
+        return _pose_difference(ours, base, metric, camera)
     xa = (ours.get("extrinsics") or {}).get("tof_to_rgb")
     xb = (base.get("extrinsics") or {}).get("tof_to_rgb")
     if not xa or not xb:
@@ -158,9 +174,40 @@ def _difference(ours: dict[str, Any], base: dict[str, Any], metric: str, camera:
     return rotation_diff_deg(ea["R"], eb["R"]), ""
 
 
+def _pose_difference(ours: dict[str, Any], base: dict[str, Any], metric: str, camera: str
+                     ) -> tuple[float | None, str]:
+    """|t_ours - t_base| (t_mm) or the rotation angle between (r_deg, rotation_deg) of
+    ``camera``'s pose to the reference camera in both files."""
+    from ..formats.results import rig_view
+    from .stats import rotation_diff_deg
+
+    va, vb = rig_view(ours), rig_view(base)
+    ca, cb = va["cameras"].get(camera), vb["cameras"].get(camera)
+    if ca is None or cb is None:
+        return None, f"camera {camera!r} missing in {'ours' if ca is None else 'the baseline'}"
+    if va["reference"] != vb["reference"]:
+        return None, (f"the reference cameras differ ({va['reference']!r} in ours, {vb['reference']!r} "
+                      "in the baseline)")
+    ea, eb = ca.get("extrinsics"), cb.get("extrinsics")
+    if not ea or not eb:
+        return None, f"no extrinsics of {camera!r} in {'ours' if not ea else 'the baseline'}"
+    if metric == "t_mm":
+        return float(np.linalg.norm(np.subtract(ea["t_mm"], eb["t_mm"]))), ""
+    return rotation_diff_deg(ea["R"], eb["R"]), ""
+
+
 def _expand(g: Gate, ours: dict[str, Any]) -> list[tuple[str | None, str]]:
     if g.camera is None and g.metric in CAMERA_METRICS:
         cams = list(ours.get("cameras", {}))
+        return [(c, f"{c}.{g.metric}") for c in cams] or [(None, g.metric)]
+    from ..formats.results import is_rig, rig_view
+
+    if g.camera is None and g.metric in POSE_METRICS + DEPTH_METRICS and is_rig(ours):
+        view = rig_view(ours)
+        if g.metric in POSE_METRICS:
+            cams = [n for n in view["cameras"] if n != view["reference"]]
+        else:
+            cams = [n for n, c in view["cameras"].items() if c["kind"] == "tof"]
         return [(c, f"{c}.{g.metric}") for c in cams] or [(None, g.metric)]
     return [(g.camera, g.name)]
 
@@ -175,7 +222,7 @@ def _unit(metric: str) -> str:
         return "px"
     if metric.endswith("_mm"):
         return "mm"
-    return "deg" if metric == "r_deg" else ""
+    return "deg" if metric in ("r_deg", "rotation_deg") else ""
 
 
 def evaluate_gates(gates: list[Gate | str], ours: dict[str, Any], base: dict[str, Any] | None) -> list[dict[str, Any]]:
