@@ -30,9 +30,10 @@ def _extrinsics(rvec, t_mm, *, to="left"):
             "std_rvec_deg": [0.01, 0.02, 0.015], "std_t_mm": [0.1, 0.12, 0.3], "std_rotation_deg": 0.02}
 
 
-def rig_results(*, fisheye: bool = False) -> dict:
+def rig_results(*, fisheye: bool = False, residuals: bool = False) -> dict:
     """A kind "rig" v2 file as SCHEMA-V2.md describes it: left (reference, colour), right
-    (colour, fisheye when asked) and tof (ToF with a depth model)."""
+    (colour, fisheye when asked) and tof (ToF with a depth model); with ``residuals`` a
+    seeded per-point section for every camera."""
     d = new_results("rig")
     d["board"] = {"spec": "checkerboard:9x6:40", "kind": "checkerboard", "cols": 9, "rows": 6,
                   "pitch_mm": 40.0}
@@ -44,7 +45,7 @@ def rig_results(*, fisheye: bool = False) -> dict:
                                 "std_t_mm": [0, 0, 0], "std_rotation_deg": 0.0}},
         "right": {**_camera("color", (1280, 960), 990.0, 630.5, 470.5, right_dist,
                             lens_model="fisheye" if fisheye else "opencv5", rms=0.25),
-                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [-120.0, 1.5, 2.0])},
+                  "extrinsics": _extrinsics([0.01, -0.03, 0.004], [120.0, 1.5, 2.0])},
         "tof": {**_camera("tof", (320, 240), 210.0, 161.5, 119.5, [0.05, -0.02, 0.0002, 0.0001, 0.0], rms=0.1),
                 "extrinsics": _extrinsics([-0.02, 0.01, 0.03], [-40.0, -20.0, 5.0]),
                 "depth_model": {"kind": "scale_offset", "scale": 1.002, "offset_mm": -3.5,
@@ -62,6 +63,15 @@ def rig_results(*, fisheye: bool = False) -> dict:
                                     {"view": "0001", "distance_mm": [960.0, 990.0],
                                      "residual_mm": [-0.9, 0.3]}]}
     d["rig_stats"] = {"rms_px": 0.2, "mean_px": 0.17, "depth_residual_mm": {"tof": 0.8}}
+    if residuals:
+        rng = np.random.default_rng(3)
+        d["residuals"] = {}
+        for name, cam in d["cameras"].items():
+            w, h = cam["image_size"]
+            d["residuals"][name] = [
+                {"view": pv["view"], "points_px": (rng.uniform(0.1, 0.9, (54, 2)) * [w, h]).tolist(),
+                 "residuals_px": rng.normal(0, cam["rms_px"] / np.sqrt(2), (54, 2)).tolist()}
+                for pv in cam["per_view"]]
     return d
 
 
@@ -515,3 +525,257 @@ def test_all_is_both_for_a_stereo_file_and_overlaps_follow_the_views(tmp_path):
     (p,) = export(r, "kalibr", tmp_path / "k.yaml")
     y = yaml.safe_load(p.read_text())
     assert [y[f"cam{i}"]["cam_overlaps"] for i in range(3)] == [[1, 2], [0], [0]]
+
+
+# --------------------------------------------------------------------------------------
+# report
+
+def _rig_v2_of(d: dict) -> dict:
+    """A v1 stereo file as calibrate stereo writes it in v2: every v1 field plus the new ones."""
+    v2 = copy.deepcopy(d)
+    v2["schema_version"] = 2
+    v2["rig"] = {"reference": "rgb", "cameras": ["rgb", "tof"]}
+    v2["cameras"]["rgb"].update(kind="color", extrinsics={"to": "rgb", "R": np.eye(3).tolist(), "t_mm": [0.0] * 3,
+                                                          "rvec": [0.0] * 3})
+    pair = v2["extrinsics"]["tof_to_rgb"]
+    v2["cameras"]["tof"].update(kind="tof", extrinsics={"to": "rgb", "R": pair["R"], "t_mm": pair["t_mm"],
+                                                        "rvec": pair["rvec"]},
+                                depth_model=v2["depth_model"], depth_kind=v2["depth_kind"])
+    return validate(v2)
+
+
+def test_v2_stereo_report_is_the_v1_report():
+    from test_report_fixtures import make_results
+
+    from tofcal.report.html import render_markdown
+    from tofcal.report.plots import make_plots
+    from tofcal.report.stats import summarize
+
+    v1 = make_results("stereo")
+    v1["schema_version"] = 1
+    v2 = _rig_v2_of(v1)
+    assert summarize(v2) == summarize(v1)
+    assert render_markdown(summarize(v2)) == render_markdown(summarize(v1))
+    assert [(p.key, p.png) for p in make_plots(v2)[0]] == [(p.key, p.png) for p in make_plots(v1)[0]]
+
+
+def test_rig_report_shows_every_camera_and_every_pair(tmp_path, run_cli):
+    from tofcal.formats.results import write_results
+
+    calib = write_results(tmp_path / "rig.json", rig_results(residuals=True))
+    code, out, err = run_cli("report", calib, "-o", tmp_path / "rep")
+    assert code == 0, err
+    md = (tmp_path / "rep" / "report.md").read_text()
+    html = (tmp_path / "rep" / "report.html").read_text()
+    for text in (md, html, out):
+        for cam in ("left", "right", "tof"):
+            assert f"Per view: {cam}" in text
+        for pair in ("right -&gt; left", "tof -&gt; left", "tof -&gt; right") if text is html else \
+                ("right -> left", "tof -> left", "tof -> right"):
+            assert pair in text, pair
+        assert "Depth model of tof" in text and "Per view: depth residuals of tof" in text
+        assert "rig (all cameras)" in text
+    for key in ("scatter", "vectors", "coverage", "distortion"):
+        for cam in ("left", "right", "tof"):
+            assert f'id="plot-{key}_{cam}"' in html
+    for key in ("rig3d", "depth_hist_tof", "depth_dist_tof"):
+        assert f'id="plot-{key}"' in html
+    # the pair rows carry the file's numbers with their standard errors
+    row = next(line for line in md.splitlines() if line.startswith("| tof -> left"))
+    assert "-40.00 +- 0.10" in row and "2.144 +- 0.020" in row
+    derived = next(line for line in md.splitlines() if line.startswith("| tof -> right"))
+    assert "+-" not in derived
+
+
+def test_rig_summary_numbers():
+    from tofcal.geometry import compose, invert, rotation_angle_deg
+    from tofcal.report.stats import summarize
+
+    d = rig_results(residuals=True)
+    s = summarize(d)
+    assert list(s["cameras"]) == ["left", "right", "tof"] and s["stereo"] is None and s["depth"] is None
+    rig = s["rig"]
+    assert rig["reference"] == "left" and list(rig["extrinsics"]) == ["right", "tof"]
+    e = rig["extrinsics"]["tof"]
+    assert e["t_mm"] == [-40.0, -20.0, 5.0] and e["rotation_angle_se_deg"] == 0.02
+    assert [p["se"] for p in e["params"]] == pytest.approx([0.01, 0.02, 0.015, 0.1, 0.12, 0.3])
+    (rel,) = rig["relative"]
+    assert (rel["from"], rel["to"]) == ("tof", "right")
+    T = {n: _T_ref(d, n) for n in ("right", "tof")}
+    R, t = compose(*invert(T["right"][:3, :3], T["right"][:3, 3]), T["tof"][:3, :3], T["tof"][:3, 3])
+    np.testing.assert_allclose(rel["t_mm"], t, atol=1e-9)
+    assert rel["rotation_angle_deg"] == pytest.approx(rotation_angle_deg(R, np.eye(3)), abs=1e-9)
+    allr = np.concatenate([np.asarray(e["residuals_px"]) for c in d["residuals"].values() for e in c])
+    assert rig["errors"]["rms_px"] == pytest.approx(np.sqrt(np.mean(np.sum(allr ** 2, axis=1))))
+    dep = rig["depth"]["tof"]
+    assert dep["params"][1]["value"] == -3.5 and dep["n_samples"] == 5 and dep["stored_residual_rms_mm"] == 0.8
+    assert [r["view"] for r in dep["per_view"]] == ["0000", "0001"]
+
+
+def test_rig_3d_draws_every_camera():
+    from tofcal.report.plots import camera_poses, rig_3d
+
+    d = rig_results()
+    poses = camera_poses(d, "left")
+    assert [p[0] for p in poses] == ["left", "right", "tof"]
+    for n, R, t in poses:
+        np.testing.assert_allclose(np.vstack([np.column_stack([R, t]), [0, 0, 0, 1]]), _T_ref(d, n))
+    assert rig_3d(d)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p[0] for p in camera_poses(stereo_v1(), "rgb")] == ["rgb", "tof"]
+
+
+def test_rig_report_with_a_fisheye_camera(fisheye_known):
+    from tofcal.report.plots import make_plots
+    from tofcal.report.stats import summarize
+
+    d = rig_results(fisheye=True, residuals=True)
+    s = summarize(d)
+    assert [p["name"] for p in s["cameras"]["right"]["params"]][4:] == ["k1", "k2", "k3", "k4"]
+    assert [p["name"] for p in s["cameras"]["left"]["params"]][4:] == ["k1", "k2", "p1", "p2", "k3"]
+    plots, notes = make_plots(d)
+    assert "distortion_right" in {p.key for p in plots}, notes
+
+
+def test_coverage_points_of_a_rig_camera_from_the_poses():
+    from tofcal.board import Board
+    from tofcal.geometry import compose, invert, project_points
+    from tofcal.camera import CameraModel
+    from tofcal.report.baseline import coverage_points
+
+    d = rig_results()
+    d["views"][1]["cameras"] = ["left", "right"]  # the ToF camera missed view 0001
+    p = coverage_points(d, "tof")
+    obj = Board.from_dict(d["board"]).object_points()
+    T = _T_ref(d, "tof")
+    v = d["views"][0]
+    R, t = compose(*invert(T[:3, :3], T[:3, 3]), np.asarray(v["R_left_board"]), np.asarray(v["t_left_board_mm"]))
+    np.testing.assert_allclose(p, project_points(obj @ R.T + t, CameraModel.from_dict(d["cameras"]["tof"])))
+    assert len(coverage_points(d, "left")) == 2 * len(obj)
+
+
+# --------------------------------------------------------------------------------------
+# gates and baselines
+
+def _moved(d: dict, *, dfx_left: float = 0.0, dt_tof=(0.0, 0.0, 0.0), drot_tof_deg: float = 0.0) -> dict:
+    """A copy with left's fx shifted, the ToF camera moved and turned about z (in the left frame)."""
+    d = copy.deepcopy(d)
+    d["cameras"]["left"]["K"][0][0] += dfx_left
+    ext = d["cameras"]["tof"]["extrinsics"]
+    R = R_from_rvec([0.0, 0.0, np.radians(drot_tof_deg)]) @ np.asarray(ext["R"])
+    ext.update(R=R.tolist(), rvec=rvec_from_R(R).tolist(), t_mm=(np.asarray(ext["t_mm"]) + dt_tof).tolist())
+    return validate(d)
+
+
+def test_gate_grammar_takes_camera_poses_and_depth():
+    from tofcal.errors import UsageError
+    from tofcal.report.gates import parse_gate
+
+    assert (parse_gate("left.fx>0.5%").camera, parse_gate("left.fx>0.5%").metric) == ("left", "fx")
+    g = parse_gate("tof.t_mm>2")
+    assert (g.camera, g.metric, g.relative) == ("tof", "t_mm", False)
+    assert (parse_gate("right.rotation_deg>0.1").camera, parse_gate("right.rotation_deg>0.1").metric) == \
+        ("right", "rotation_deg")
+    assert parse_gate("tof.depth_scale>0.001").camera == "tof"
+    assert parse_gate("rig.rms_px>+10%").camera is None
+    for bad in ("right.rotation_deg>1%", "tof.t_mm>+5%", "left.rotation>1"):
+        with pytest.raises(UsageError):
+            parse_gate(bad)
+
+
+def test_gates_on_rig_cameras_pass_and_fail():
+    from tofcal.report.gates import evaluate_gates
+
+    base = rig_results()
+    gates = ["left.fx>0.2%", "tof.t_mm>2", "right.rotation_deg>0.01", "tof.rotation_deg>0.05", "rig.rms_px>+10%",
+             "tof.depth_offset_mm>0.5"]
+    same = evaluate_gates(gates, _moved(base), base)
+    assert all(g["passed"] for g in same), [g for g in same if not g["passed"]]
+    moved = _moved(base, dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0), drot_tof_deg=0.1)
+    got = {g["metric"]: g for g in evaluate_gates(gates, moved, base)}
+    assert {m: g["passed"] for m, g in got.items()} == {
+        "left.fx": False, "tof.t_mm": False, "right.rotation_deg": True, "tof.rotation_deg": False,
+        "rig.rms_px": True, "tof.depth_offset_mm": True}
+    assert got["tof.t_mm"]["change"] == pytest.approx(3.0)
+    assert got["tof.rotation_deg"]["change"] == pytest.approx(0.1)
+    assert got["left.fx"]["change"] == pytest.approx(300.0 / 1000.5)
+    # just inside the limits
+    near = _moved(base, dfx_left=1.9, dt_tof=(0.0, 1.9, 0.0), drot_tof_deg=0.04)
+    assert all(g["passed"] for g in evaluate_gates(gates, near, base))
+
+
+def test_bare_pose_and_depth_gates_cover_every_rig_camera_and_missing_cameras_fail():
+    from tofcal.report.gates import evaluate_gates
+
+    base = rig_results()
+    moved = _moved(base, dt_tof=(3.0, 0.0, 0.0))
+    got = {g["metric"]: g["passed"] for g in evaluate_gates(["t_mm>2", "depth_scale>0.01", "r_deg>0.5"], moved, base)}
+    assert got == {"right.t_mm": True, "tof.t_mm": False, "tof.depth_scale": True, "right.r_deg": True,
+                   "tof.r_deg": True}
+    res = evaluate_gates(["middle.fx>1%", "middle.t_mm>1", "middle.depth_scale>1", "right.depth_scale>1"], moved, base)
+    assert not any(g["passed"] for g in res)
+    assert "no camera 'middle'" in res[0]["note"] and "camera 'middle' missing in ours" in res[1]["note"]
+    # a baseline of another reference camera: poses not comparable, the gate fails
+    other = copy.deepcopy(base)
+    other["rig"]["reference"] = "right"
+    other["cameras"]["right"]["extrinsics"] = {"to": "right", "R": np.eye(3).tolist(), "t_mm": [0.0] * 3}
+    for n in ("left", "tof"):
+        other["cameras"][n]["extrinsics"]["to"] = "right"
+    (g,) = evaluate_gates(["tof.t_mm>100"], base, validate(other))
+    assert not g["passed"] and "reference cameras differ" in g["note"]
+
+
+def test_v1_gate_semantics_unchanged_and_camera_pose_gates_on_v1():
+    from tofcal.report.gates import evaluate_gates
+
+    base = stereo_v1()
+    ours = copy.deepcopy(base)
+    ours["extrinsics"]["tof_to_rgb"]["t_mm"][0] += 2.5
+    v2 = _rig_v2_of(ours)
+    for o in (ours, v2):
+        got = {g["metric"]: g for g in evaluate_gates(["t_mm>2", "tof.t_mm>2", "rgb.t_mm>0.001", "r_deg>0.1"], o, base)}
+        assert list(got) == ["t_mm", "tof.t_mm", "rgb.t_mm", "r_deg"]
+        assert got["t_mm"]["change"] == pytest.approx(2.5) and got["tof.t_mm"]["change"] == pytest.approx(2.5)
+        assert [g["passed"] for g in got.values()] == [False, False, True, True]
+
+
+def test_cli_gates_on_rig_files(tmp_path, run_cli):
+    from tofcal.formats.results import write_results
+
+    base = write_results(tmp_path / "golden.json", rig_results())
+    ok = write_results(tmp_path / "ok.json", _moved(rig_results(), dfx_left=0.5))
+    bad = write_results(tmp_path / "bad.json", _moved(rig_results(), dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0)))
+    gates = ["--fail-if", "left.fx>0.2%", "--fail-if", "tof.t_mm>2"]
+    code, out, err = run_cli("report", ok, "--baseline", base, *gates)
+    assert code == 0, err
+    code, out, err = run_cli("report", bad, "--baseline", base, *gates)
+    assert code == 3 and "2 of 2 regression gates failed" in err
+    assert {line.split()[1] for line in out.splitlines() if "FAIL" in line.split()} == {"left.fx", "tof.t_mm"}
+    code, _, err = run_cli("report", ok, "--fail-if", "tof.t_mm>2")
+    assert code == 2 and "pass --baseline" in err
+
+
+def test_compare_rig_files_by_camera_name():
+    from tofcal.report.baseline import compare
+
+    base = rig_results()
+    ours = _moved(base, dfx_left=3.0, dt_tof=(0.0, 0.0, 3.0))
+    ours["rig"]["cameras"] = ["left", "tof", "right"]  # order does not matter, names do
+    rows = {r["key"]: r for r in compare(ours, base)["rows"]}
+    assert rows["left.fx"]["diff"] == pytest.approx(3.0)
+    assert rows["tof.t_mm"]["diff"] == pytest.approx(3.0) and rows["tof.tz_mm"]["diff"] == pytest.approx(3.0)
+    assert rows["right.t_mm"]["diff"] == 0.0 and rows["right.rotation_deg"]["diff"] == pytest.approx(0.0, abs=1e-12)
+    assert rows["tof.tz_mm"]["se_combined"] == pytest.approx(np.hypot(0.3, 0.3))
+    assert rows["tof.depth.offset_mm"]["diff"] == 0.0 and "rig.rms_px" in rows
+    assert "left.t_mm" not in rows  # the reference has no pose to compare
+
+
+def test_v1_stereo_baseline_against_a_v2_stereo_file_as_before():
+    from tofcal.report.baseline import compare
+
+    base = stereo_v1()
+    ours = copy.deepcopy(base)
+    ours["cameras"]["rgb"]["K"][0][2] += 0.5
+    ours["extrinsics"]["tof_to_rgb"]["t_mm"][1] += 1.0
+    assert compare(_rig_v2_of(ours), base) == compare(ours, base)
+    rows = {r["key"]: r for r in compare(_rig_v2_of(ours), base)["rows"]}
+    assert rows["t_mm"]["diff"] == pytest.approx(1.0) and rows["rgb.cx"]["diff"] == pytest.approx(0.5)
