@@ -2,7 +2,10 @@
 the results file. No terminal and no file writing here: ``tofcal.cli`` parses, calls these,
 prints and writes.
 
-Entry point for a rig of named cameras: :func:`calibrate_rig` (``tofcal calibrate rig``).
+Entry points: :func:`calibrate_rig` (a rig of named cameras, ``tofcal calibrate rig``),
+:func:`calibrate_pair` (the RGB-ToF pair, ``calibrate stereo``), :func:`calibrate_camera`
+(one camera, ``calibrate single``); each returns the solve and the results file to write,
+and reports its messages through ``on_note`` (warnings start with ``"warning: "``).
 The pieces every calibration job shares are here too: one prior loader
 (:func:`load_priors`), one detection-cache policy (:func:`detections_for`) and the image-size
 check (:func:`check_image_sizes`).
@@ -63,7 +66,7 @@ def load_priors(priors: Sequence[str], config: Any, root: Path, cameras: Sequenc
             d = load_any(path)
             found = {k: CameraModel.from_dict(v, name=k) for k, v in d.get("cameras", {}).items() if k in cameras}
             if not found:
-                raise InputError(f"{path}: no camera named {' or '.join(repr(c) for c in cameras)} in this "
+                raise InputError(f"{path}: no {' or '.join(repr(c) for c in cameras)} camera in this "
                                  f"calibration (name the camera: --prior {cameras[-1]}={path})")
         for k, m in found.items():
             if k in given:
@@ -347,3 +350,328 @@ def board_for(spec: str | None, capture_root: Path | None = None) -> Board:
         has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
     raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
                      f"{where}{has}")
+
+
+# --- tofcal calibrate stereo ------------------------------------------------------------------
+@dataclass(frozen=True)
+class PairJobOptions:
+    """What ``tofcal calibrate stereo`` may be told (CLI > rig.toml > these defaults).
+
+    priors : ``--prior`` values ([rgb=|tof=]FILE); fix_intrinsics holds every camera with one.
+    weights : {"rgb", "tof", "depth"} -> 1 / sigma. depth_kind : None = rig.toml's.
+    pitch_match : detect the RGB corners on images resized to the ToF pixel pitch.
+    """
+
+    use_depth: bool = True
+    priors: tuple[str, ...] = ()
+    fix_intrinsics: bool = False
+    weights: Mapping[str, float] = field(default_factory=dict)
+    depth_kind: str | None = None
+    depth_samples: int = 500
+    depth_model: str = "scale_offset"
+    fix_k3: bool = False
+    pitch_match: bool = False
+    exclude: tuple[str, ...] = ()
+    detections: str | None = None
+    jobs: int | None = None
+
+
+@dataclass
+class PairCalibration:
+    """The outcome of :func:`calibrate_pair`: the solve (tofcal.solve.stereo.StereoResult),
+    the results file to write (kind ``stereo``), the capture set and detections, messages."""
+
+    result: Any
+    results: dict[str, Any]
+    capture_set: CaptureSet
+    detections: Any
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | str | None = None,
+                   options: PairJobOptions = PairJobOptions(), *, progress: bool = False,
+                   on_note: Callable[[str], None] | None = None) -> PairCalibration:
+    """Calibrate the RGB-ToF pair of a capture set jointly (tofcal.solve.stereo), including
+    the registered-depth mode (no ir/: depth registered to the colour camera) and pitch
+    matching. Messages go to ``on_note`` (warnings start with ``"warning: "``)."""
+    from .formats.results import provenance
+    from .solve.depth_model import get_model
+    from .solve.stereo import calibrate_stereo, results_dict, stereo_views
+
+    notes: list[str] = []
+
+    def note(msg: str) -> None:
+        notes.append(msg)
+        if on_note is not None:
+            on_note(msg)
+
+    cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
+    root = cs.root
+    brd = board if isinstance(board, Board) else board_for(board, root)
+    opt = options
+    exclude = tuple(opt.exclude)
+    if opt.depth_kind is not None and opt.depth_kind not in ("z", "radial"):
+        raise UsageError(f"--depth-kind must be z or radial, got {opt.depth_kind!r}")
+    try:  # a usage error, like --depth-kind (exit 2), before any work
+        get_model(opt.depth_model)
+    except InputError as e:
+        raise UsageError(f"--depth-model: {e}") from None
+    has_depth = "depth" in cs.folders and opt.use_depth
+    kind = opt.depth_kind or cs.config.depth_kind
+    if has_depth and opt.depth_kind is None and not cs.config.depth_kind_given:
+        where = (f"{root / 'rig.toml'}: [depth] kind not set" if (root / "rig.toml").is_file()
+                 else f"{root}: no rig.toml giving the depth kind")
+        note(f"warning: {where}; using z-depth (pass --depth-kind radial if the sensor reports radial distance)")
+    if "rgb" not in cs.folders:
+        raise InputError(f"{root}: no rgb/ folder: stereo calibration needs the colour camera")
+    cams = load_priors(list(opt.priors), cs.config, root, ["rgb", "tof"])
+    fix_intrinsics = opt.fix_intrinsics
+    if fix_intrinsics and not cams:
+        raise UsageError("--fix-intrinsics needs intrinsics: pass --prior FILE or set rig.toml [priors.rgb]/[priors.tof]")
+    if fix_intrinsics:
+        for name in ("rgb", "tof"):
+            if name not in cams and not (name == "tof" and "ir" not in cs.folders):
+                note(f"warning: --fix-intrinsics: no prior for the {name} camera; its intrinsics are estimated "
+                     f"(pass --prior {name}=FILE to hold them too)")
+
+    if opt.detections is None:
+        note(f"detecting the board in {root}")
+    ds = detections_for(cs, brd, opt.detections, [c for c in ("rgb", "ir") if c in cs.folders],
+                        progress=progress, jobs=opt.jobs)
+    kept = [v for v in cs.views if v.stem not in exclude]
+    for cam, label in (("rgb", "rgb/"), ("ir", "ir/")):
+        dets = {v.stem: ds.get(v.stem, cam) for v in kept}
+        check_image_sizes(dets, label)
+        for stem, d in dets.items():
+            if d is not None and not d.found:
+                note(f"{stem}: {cam} board not detected ({d.error or 'board not found'})")
+
+    views, rgb_size, tof_size, depth_shapes = stereo_views(cs, ds, use_depth=has_depth, exclude=exclude)
+    unknown = [e for e in exclude if e not in {v.stem for v in cs.views}]
+    if unknown:
+        raise UsageError(f"--exclude: no view {', '.join(unknown)} in {root}")
+    # no detection says the size: read it from the first image of the folder
+    rgb_size = rgb_size or first_image_size(cs, "rgb")
+    if rgb_size is None:
+        raise InputError(f"{root}/rgb: no images")
+    tof_size = tof_size or first_image_size(cs, "ir")
+    if tof_size is None:
+        raise InputError(f"{root}: no IR images and no depth maps: nothing to calibrate against the RGB camera")
+    for path, (dh, dw) in depth_shapes.items():
+        if (dw, dh) != tuple(tof_size):
+            raise InputError(f"{path}: depth map is {dw}x{dh}, the ToF camera's images are {tof_size[0]}x{tof_size[1]}; "
+                             f"remove it or pass --exclude {path.stem}")
+
+    rgb_init, tof_init = cams.get("rgb"), cams.get("tof")
+    pitch_note = None
+    if opt.pitch_match:
+        pitch_note = pitch_matched_rgb(cs, brd, views, rgb_size, tof_size, rgb_init, tof_init)
+        note(pitch_note)
+    extr_init = None
+    single_std = None  # intrinsics standard errors when they come from a single-camera solve
+    registered = "ir" not in cs.folders and has_depth
+    if registered and tof_init is None:
+        # depth registered to the colour camera (no IR): same intrinsics, extrinsics ~ identity
+        if tuple(tof_size) != tuple(rgb_size):
+            raise SolveError(f"{root}: no ir/ folder and the depth maps ({tof_size[0]}x{tof_size[1]}) are not "
+                             f"the RGB size ({rgb_size[0]}x{rgb_size[1]}): pass the ToF intrinsics with --prior")
+        from .solve.single import calibrate_single
+
+        obj = brd.object_points()
+        used = [v for v in views if v.rgb_ids is not None and len(v.rgb_ids) >= 6]
+        r = calibrate_single([obj[v.rgb_ids] for v in used], [v.rgb_px for v in used], rgb_size,
+                             view_names=[v.view for v in used], fix_k3=opt.fix_k3, name="rgb")
+        if rgb_init is None:
+            rgb_init, single_std = r.camera, r.std
+        tof_init = rgb_init.with_(name="tof")
+        extr_init = (np.eye(3), np.zeros(3))
+        fix_intrinsics = True  # one camera: its intrinsics come from the corners alone
+        for k, why in r.excluded.items():
+            note(f"warning: view {k}: RGB detection not used ({why})")
+            for v in views:
+                if v.view == k:
+                    v.rgb_ids = v.rgb_px = None
+        note("no ir/ folder: depth treated as registered to the RGB camera (checking the registration; "
+             "RGB intrinsics from the single-camera calibration, held fixed)")
+    note(f"solving: {len(views)} views, depth residuals {'on' if has_depth else 'off'}")
+    try:
+        res = calibrate_stereo(views, brd, rgb_size=rgb_size, tof_size=tof_size, rgb_init=rgb_init, tof_init=tof_init,
+                               fix_rgb_intrinsics=fix_intrinsics and rgb_init is not None,
+                               fix_tof_intrinsics=fix_intrinsics and tof_init is not None,
+                               use_depth=has_depth, depth_kind=kind, depth_model=opt.depth_model,
+                               weights=dict(opt.weights), depth_samples=opt.depth_samples, fix_k3=opt.fix_k3,
+                               extrinsics_init=extr_init)
+    except (SolveError, InputError) as e:
+        raise _in(root, e) from None
+    inputs = [p for v in kept for p in (v.rgb, v.ir, v.depth) if p is not None and (p != v.depth or has_depth)]
+    prov = provenance(inputs=inputs, board=brd, options={
+        "no_depth": not opt.use_depth, "fix_intrinsics": opt.fix_intrinsics,
+        "prior": list(opt.priors) or None, "weights": dict(opt.weights), "depth_kind": kind,
+        "depth_samples": opt.depth_samples, "depth_model": opt.depth_model, "fix_k3": opt.fix_k3,
+        "pitch_match": opt.pitch_match, "detections": opt.detections, "exclude": list(exclude),
+        "registered_depth": registered, "pitch_note": pitch_note})
+    d = results_dict(res, brd, provenance=prov, all_views=[v.stem for v in cs.views])
+    d["solve"]["excluded_by_user"] = list(exclude)
+    if single_std is not None:
+        # held fixed in the joint solve, so their uncertainty is the single-camera solve's;
+        # the extrinsics and depth-model std do not include it (docs/stereo.md, Modes)
+        std = {k: float(single_std[k]) for k in ("fx", "fy", "cx", "cy")}
+        std["dist"] = [float(x) for x in single_std["dist"]]
+        for cam in ("rgb", "tof"):
+            d["cameras"][cam]["std"] = dict(std, dist=list(std["dist"]))
+        d["solve"]["intrinsics_std_from"] = "single-camera calibration of the RGB corners"
+    return PairCalibration(res, d, cs, ds, notes, list(res.warnings))
+
+
+def _in(root: Path, e: Exception) -> Exception:
+    """The same error with the capture set named first (solver messages name views, not folders)."""
+    msg = str(e)
+    return e if msg.startswith(str(root)) else type(e)(f"{root}: {msg}")
+
+
+def pitch_matched_rgb(cs: CaptureSet, brd: Board, views: list, rgb_size, tof_size, rgb_cam, tof_cam) -> str:
+    """Replace the RGB detections of ``views`` (StereoView) by ones made on RGB images
+    resized to the ToF pixel pitch (tofcal.pitch), detected exactly as the IR is, mapped back
+    to full-resolution px; returns a one-line note."""
+    from .capture import read_image
+    from .detect.checkerboard import detect_checkerboard
+    from .pitch import match_pitch
+    from .solve.single import calibrate_single
+
+    obj = brd.object_points()
+
+    def first_guess(cam, key, size):
+        if cam is not None:
+            return cam
+        ids = "rgb_ids" if key == "rgb" else "tof_ids"
+        px = "rgb_px" if key == "rgb" else "tof_px"
+        used = [v for v in views if getattr(v, ids) is not None and len(getattr(v, ids)) >= 6]
+        if len(used) < 3:
+            raise SolveError(f"--pitch-match: needs {key} intrinsics (a prior or >= 3 detected views), "
+                             f"got {len(used)} views")
+        return calibrate_single([obj[getattr(v, ids)] for v in used], [getattr(v, px) for v in used], size,
+                                reject_outliers=False, name=key).camera
+
+    rgb_cam = first_guess(rgb_cam, "rgb", rgb_size)
+    tof_cam = first_guess(tof_cam, "tof", tof_size)
+    paths = {v.stem: v.rgb for v in cs.views}
+    n_found = 0
+    for v in views:
+        if paths.get(v.view) is None:
+            continue
+        img, pm = match_pitch(read_image(paths[v.view]), rgb_camera=rgb_cam, tof_camera=tof_cam)
+        det = detect_checkerboard(img, brd, camera="ir", view=v.view)
+        if det.found:
+            v.rgb_ids, v.rgb_px = det.ids, pm.full_from_matched(det.points_px)
+            n_found += 1
+        else:
+            v.rgb_ids = v.rgb_px = None
+    return (f"--pitch-match: RGB detected at the ToF pitch (scale {tof_cam.fx / rgb_cam.fx:.4f}) in "
+            f"{n_found} of {len(views)} views")
+
+
+# --- tofcal calibrate single ------------------------------------------------------------------
+@dataclass(frozen=True)
+class CameraJobOptions:
+    """What ``tofcal calibrate single`` may be told (see tofcal.solve.single.calibrate_single)."""
+
+    lens_model: str = "opencv5"
+    fix_k3: bool = False
+    fix_tangential: bool = False
+    fix_aspect: bool = False
+    robust: str | None = None
+    reject_outliers: bool = True
+    exclude: tuple[str, ...] = ()
+    detections: str | None = None
+    jobs: int | None = None
+
+
+@dataclass
+class CameraCalibration:
+    """The outcome of :func:`calibrate_camera`: the solve (SingleResult), the results file to
+    write (kind ``single``), the capture set and detections, messages."""
+
+    result: Any
+    results: dict[str, Any]
+    capture_set: CaptureSet
+    detections: Any
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def calibrate_camera(capture_set: str | os.PathLike | CaptureSet, camera: str = "rgb",
+                     board: Board | str | None = None, options: CameraJobOptions = CameraJobOptions(), *,
+                     progress: bool = False, on_note: Callable[[str], None] | None = None) -> CameraCalibration:
+    """Calibrate one camera of a capture set (tofcal.solve.single): ``camera`` is any camera
+    of the set (``rgb``, ``tof`` or a name from rig.toml [cameras]); a ToF camera is
+    calibrated from its IR images."""
+    from .capture import read_image
+    from .solve.results_io import single_results
+    from .solve.single import calibrate_single
+
+    notes: list[str] = []
+
+    def note(msg: str) -> None:
+        notes.append(msg)
+        if on_note is not None:
+            on_note(msg)
+
+    opt = options
+    exclude = tuple(opt.exclude)
+    if opt.lens_model not in LENS_MODELS:
+        raise UsageError(f"--lens-model must be one of {', '.join(LENS_MODELS)}, got {opt.lens_model!r}")
+    if opt.robust not in (None, "huber", "soft_l1"):
+        raise UsageError(f"--robust must be huber or soft_l1, got {opt.robust!r}")
+    cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
+    names = [c.name for c in cs.rig] or ["rgb", "tof"]
+    if camera not in names and not (not cs.named and camera in ("rgb", "tof")):
+        raise UsageError(f"--camera must be one of {', '.join(names)}, got {camera!r}")
+    spec = next((c for c in cs.rig if c.name == camera), None)
+    det_cam = spec.image_stream if spec is not None else ("ir" if camera == "tof" else "rgb")
+    if det_cam not in cs.folders:
+        raise InputError(f"{cs.root}: no {det_cam}/ folder: nothing to calibrate for --camera {camera}")
+    brd = board if isinstance(board, Board) else board_for(board, cs.root)
+    folder = cs.folders[det_cam]
+    stems = cs.stems(det_cam)
+    if not stems:
+        raise InputError(f"{folder}: no images to calibrate --camera {camera} with")
+    unknown = [e for e in exclude if e not in stems]
+    if unknown:
+        raise UsageError(f"--exclude: no view {', '.join(unknown)} in {folder}")
+    if opt.detections is None:
+        note(f"detecting the board in {folder}")
+    ds = detections_for(cs, brd, opt.detections, [det_cam], progress=progress, jobs=opt.jobs)
+    check_image_sizes({s: ds.get(s, det_cam) for s in stems if s not in exclude}, f"{folder.name}/")
+    obj_all = brd.object_points()
+    obj, img, dets, size = [], [], [], None
+    for stem in stems:
+        d = ds.get(stem, det_cam)
+        dets.append(d)
+        if d is not None and d.found and d.n_points:
+            obj.append(obj_all[d.ids])
+            img.append(d.points_px)
+            size = size or tuple(d.image_size)
+        else:
+            obj.append(obj_all[:0])
+            img.append(obj_all[:0, :2])
+            if stem not in exclude:
+                why = "no detection in the cache" if d is None else (d.error or "board not found")
+                note(f"{stem}: board not detected ({why})")
+    if size is None or size == (0, 0):
+        v = next(v for v in cs.views if v.stem in stems)
+        im = read_image(v.path(det_cam))
+        size = (im.shape[1], im.shape[0])
+    note(f"calibrating {camera}: {sum(len(o) > 0 for o in obj)} of {len(stems)} views with the board")
+    try:
+        res = calibrate_single(obj, img, size, view_names=stems, lens_model=opt.lens_model, fix_k3=opt.fix_k3,
+                               fix_tangential=opt.fix_tangential, fix_aspect=opt.fix_aspect, robust=opt.robust,
+                               reject_outliers=opt.reject_outliers, exclude=list(exclude), name=camera)
+    except SolveError as e:
+        raise _in(folder, e) from None
+    options_d = {"camera": camera, "lens_model": opt.lens_model, "fix_k3": opt.fix_k3,
+                 "fix_tangential": opt.fix_tangential, "fix_aspect": opt.fix_aspect, "robust": opt.robust,
+                 "reject_outliers": opt.reject_outliers, "exclude": list(exclude), "detections": opt.detections}
+    inputs = [v.path(det_cam) for v in cs.views if v.stem in stems and v.path(det_cam) is not None]
+    d = single_results(res, brd, cs.root, dets, options_d, camera_key=camera, inputs=inputs)
+    return CameraCalibration(res, d, cs, ds, notes, list(res.warnings))

@@ -1,4 +1,5 @@
-"""An RGB + ToF rig: two cameras, the ToF->RGB extrinsics and the ToF depth correction.
+"""An RGB + ToF rig: two cameras, the ToF->RGB extrinsics and the ToF depth correction
+(tofcal.solve.depth_model.DepthModel, the one depth-correction type).
 
 Frames (docs/conventions.md): ``X_rgb = R_rgb_tof @ X_tof + t_rgb_tof_mm``.
 """
@@ -12,46 +13,10 @@ import numpy as np
 
 from .camera import CameraModel
 from .errors import InputError
+from .solve.depth_model import DepthModel as _DepthModel
 
-DEPTH_MODELS = ("scale_offset",)
-
-
-@dataclass(frozen=True)
-class DepthModel:
-    """Correction applied to measured ToF z-depth: ``z = scale * z_measured + offset_mm``.
-
-    ``kind`` names the model; richer models (distance-dependent spline, per-pixel offset)
-    add their parameters to ``extra`` and a kind of their own.
-    """
-
-    scale: float = 1.0
-    offset_mm: float = 0.0
-    kind: str = "scale_offset"
-    extra: tuple[float, ...] = field(default=())
-
-    def __post_init__(self) -> None:
-        if self.kind not in DEPTH_MODELS:
-            raise InputError(f"unknown depth model {self.kind!r}; known: {', '.join(DEPTH_MODELS)}")
-
-    def apply(self, z_measured_mm: np.ndarray) -> np.ndarray:
-        """Corrected z-depth (mm) from measured z-depth (mm)."""
-        return self.scale * np.asarray(z_measured_mm, dtype=float) + self.offset_mm
-
-    def measured_from_true(self, z_true_mm: np.ndarray) -> np.ndarray:
-        """The z-depth the sensor reports for a surface truly at ``z_true_mm``."""
-        return (np.asarray(z_true_mm, dtype=float) - self.offset_mm) / self.scale
-
-    @property
-    def params(self) -> np.ndarray:
-        return np.array([self.scale, self.offset_mm, *self.extra], dtype=float)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "scale": self.scale, "offset_mm": self.offset_mm}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "DepthModel":
-        return cls(scale=float(d.get("scale", 1.0)), offset_mm=float(d.get("offset_mm", 0.0)),
-                   kind=d.get("kind", "scale_offset"))
+# the one depth-correction type (re-exported here, where the rig types live)
+DepthModel = _DepthModel
 
 
 @dataclass(frozen=True)

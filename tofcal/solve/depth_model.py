@@ -83,7 +83,7 @@ class DepthCorrection:
 
 
 class ScaleOffset(DepthCorrection):
-    """``true = scale * measured + offset_mm`` (tofcal.rig.DepthModel)."""
+    """``true = scale * measured + offset_mm``."""
 
     def apply(self, params, measured_mm):
         s, o = params[0], params[1]
@@ -147,6 +147,86 @@ def get_model(name: str) -> DepthCorrection:
         return REGISTRY[name]
     except KeyError:
         raise InputError(f"unknown depth model {name!r}; known: {', '.join(REGISTRY)}") from None
+
+
+class DepthModel:
+    """A ToF depth correction with its parameters: the one depth-correction type of tofcal
+    (the rig, the results file, the report and the synthetic truth all use it).
+
+    ``DepthModel(scale, offset_mm)`` is the default ``scale_offset`` model; any registered
+    model by ``kind`` with ``params`` in its order (``DepthModel(kind="offset",
+    params=(5.0,))``), or with named parameters left at the identity. Immutable; equal
+    when kind and parameters are.
+    """
+
+    __slots__ = ("_model", "_params")
+
+    def __init__(self, scale: float | None = None, offset_mm: float | None = None, *,
+                 kind: str = "scale_offset", params: tuple[float, ...] | np.ndarray | None = None):
+        model = get_model(kind)
+        if params is None:
+            named = dict(zip(model.param_names, model.identity))
+            for name, value in (("scale", scale), ("offset_mm", offset_mm)):
+                if value is None:
+                    continue
+                if name not in named:
+                    raise InputError(f"depth model {kind} has no parameter {name!r}")
+                named[name] = float(value)
+            params = tuple(named[n] for n in model.param_names)
+        p = tuple(float(x) for x in np.ravel(params))
+        if len(p) != model.n_params:
+            raise InputError(f"depth model {kind} takes {model.n_params} parameters, got {len(p)}")
+        object.__setattr__(self, "_model", model)
+        object.__setattr__(self, "_params", p)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("DepthModel is immutable")
+
+    @property
+    def kind(self) -> str:
+        return self._model.name
+
+    @property
+    def correction(self) -> DepthCorrection:
+        return self._model
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.array(self._params, float)
+
+    @property
+    def scale(self) -> float:
+        return dict(zip(self._model.param_names, self._params)).get("scale", 1.0)
+
+    @property
+    def offset_mm(self) -> float:
+        return dict(zip(self._model.param_names, self._params)).get("offset_mm", 0.0)
+
+    def apply(self, z_measured_mm: np.ndarray) -> np.ndarray:
+        """Corrected depth (mm) from measured depth (mm)."""
+        return self._model.apply(self.params, np.asarray(z_measured_mm, dtype=float))
+
+    def measured_from_true(self, z_true_mm: np.ndarray) -> np.ndarray:
+        """The depth the sensor reports for a surface truly at ``z_true_mm``."""
+        return self._model.measured_from_true(self.params, np.asarray(z_true_mm, dtype=float))
+
+    def to_dict(self) -> dict:
+        return self._model.to_dict(self.params)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DepthModel":
+        m = get_model(d.get("kind", "scale_offset"))
+        return cls(kind=m.name, params=m.params_from_dict(d))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, DepthModel) and self.kind == other.kind and self._params == other._params
+
+    def __hash__(self) -> int:
+        return hash((self.kind, self._params))
+
+    def __repr__(self) -> str:
+        return f"DepthModel(kind={self.kind!r}, " + ", ".join(
+            f"{n}={v:g}" for n, v in zip(self._model.param_names, self._params)) + ")"
 
 
 def max_abs_error(model: DepthCorrection, params: np.ndarray, true_model: DepthCorrection,

@@ -143,12 +143,8 @@ class StereoResult:
 
     @property
     def rig(self) -> Rig:
-        dm = DepthModel()
-        if self.depth_model.name == "scale_offset":
-            dm = DepthModel(scale=float(self.depth_params[0]), offset_mm=float(self.depth_params[1]))
-        elif self.depth_model.name == "offset":
-            dm = DepthModel(scale=1.0, offset_mm=float(self.depth_params[0]))
-        return Rig(self.rgb, self.tof, self.R_rgb_tof, self.t_rgb_tof_mm, dm, self.depth_kind)
+        return Rig(self.rgb, self.tof, self.R_rgb_tof, self.t_rgb_tof_mm,
+                   DepthModel(kind=self.depth_model.name, params=self.depth_params), self.depth_kind)
 
     def correct_depth(self, measured_mm: np.ndarray) -> np.ndarray:
         """Corrected depth (mm) from reported depth (mm) with the estimated model."""
