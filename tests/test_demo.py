@@ -10,7 +10,7 @@ def demo_dir(tmp_path_factory):
     from tofcal.cli import main
 
     d = tmp_path_factory.mktemp("demo") / "out"
-    code = main(["--quiet", "demo", "-o", str(d), "--views", "8", "--seed", "2"])
+    code = main(["--quiet", "demo", "-o", str(d), "--views", "8", "--seed", "2", "--rig", "pair"])
     assert code == 0
     return d
 
@@ -46,7 +46,20 @@ def test_demo_refuses_a_foreign_folder(tmp_path, run_cli):
 
 def test_demo_prints_what_it_wrote(tmp_path, run_cli):
     """The stages run quietly, but the demo still ends with its Wrote lines."""
-    code, out, err = run_cli("demo", "-o", tmp_path / "d", "--views", "4", "--seed", "1")
+    code, out, err = run_cli("demo", "-o", tmp_path / "d", "--views", "4", "--seed", "1", "--rig", "pair")
     assert code == 0
     assert "recovered vs ground truth" in out
     assert f"Wrote {tmp_path / 'd' / 'demo-summary.json'}" in err
+
+
+def test_demo_on_the_robot_rig(tmp_path, run_cli):
+    """The default demo: a rig of named cameras through calibrate rig, every camera scored."""
+    code, out, err = run_cli("demo", "-o", tmp_path / "r", "--views", "8", "--seed", "0", "--scale", "0.5")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "r" / "demo-summary.json").read_text())
+    assert "calibrate rig" in summary["stages"] and summary["rig"] == "robot"
+    assert all(v.startswith(("ok", "ran")) for v in summary["stages"].values()), summary["stages"]
+    cmp = summary["truth_comparison"]
+    assert set(cmp["cameras"]) == {"left", "right", "tof"}
+    assert cmp["cameras"]["right"]["t_err_mm"] < 1.0 and cmp["cameras"]["tof"]["t_err_mm"] < 3.0, cmp
+    assert "recovered vs ground truth" in out
