@@ -40,6 +40,8 @@ from scipy.spatial.transform import Rotation
 
 from . import _kernels as K
 from .depth_model import DepthCorrection
+from .lm import Covariance, LMInfo, Normal, levenberg_marquardt
+from .lm import covariance as covariance  # the problem's covariance is the one of tofcal.solve.lm
 
 _BLAS: list | None = None
 
@@ -482,48 +484,7 @@ def evaluate(st: State, data: Data, lay: Layout, w: dict[str, Any], *, jac: bool
                               shape=(len(res), lay.n))
 
 
-# --- normal equations in block-arrow form ----------------------------------------------------
-@dataclass
-class Normal:
-    """``J^T J`` and ``J^T r`` of the weighted problem, in block-arrow form (ns = n_shared).
-
-    A : (ns, ns) shared x shared; W : (V, ns, 6) shared x pose of view v; U : (V, 6, 6)
-    pose x pose of view v (the pose blocks of different views do not couple);
-    g : (ns,) and gp : (V, 6) the gradient ``J^T r``; r : (m,) the weighted residuals.
-    """
-
-    A: np.ndarray
-    W: np.ndarray
-    U: np.ndarray
-    g: np.ndarray
-    gp: np.ndarray
-    r: np.ndarray
-
-    @property
-    def cost(self) -> float:
-        return 0.5 * float(self.r @ self.r)
-
-    def scales(self) -> tuple[np.ndarray, np.ndarray]:
-        """Column norms of J, (ns,) and (V, 6), zeros replaced by 1 (Marquardt scaling)."""
-        dg = np.sqrt(np.diag(self.A)).copy()
-        dp = np.sqrt(np.diagonal(self.U, axis1=1, axis2=2)).copy()
-        dg[dg == 0] = 1.0
-        dp[dp == 0] = 1.0
-        return dg, dp
-
-    def full_matrix(self) -> np.ndarray:
-        """The whole (n, n) ``J^T J`` (n = ns + 6 V), for diagnostics (condition number)."""
-        ns, V = len(self.A), len(self.U)
-        M = np.zeros((ns + 6 * V, ns + 6 * V))
-        M[:ns, :ns] = self.A
-        for v in range(V):
-            c = slice(ns + 6 * v, ns + 6 * v + 6)
-            M[:ns, c] = self.W[v]
-            M[c, :ns] = self.W[v].T
-            M[c, c] = self.U[v]
-        return M
-
-
+# --- normal equations in block-arrow form (tofcal.solve.lm.Normal) -----------------------------
 def normal_equations(st: State, data: Data, lay: Layout, w: dict[str, Any], *,
                      chunk_rows: int | None = None) -> Normal:
     """Accumulate :class:`Normal` view by view from :func:`pieces` (w, chunk_rows as there)."""
@@ -546,96 +507,6 @@ def normal_equations(st: State, data: Data, lay: Layout, w: dict[str, Any], *,
     return Normal(A, W, U, g, gp, r)
 
 
-def _normalized(ne: Normal):
-    """The column-normalized blocks (correlation-like scaling) and the scales."""
-    dg, dp = ne.scales()
-    As = ne.A / np.outer(dg, dg)
-    Ws = ne.W / dg[None, :, None] / dp[:, None, :]
-    Us = ne.U / dp[:, :, None] / dp[:, None, :]
-    return As, Ws, Us, ne.g / dg, ne.gp / dp, dg, dp
-
-
-def _schur_solve(As: np.ndarray, Ws: np.ndarray, Us: np.ndarray, bg: np.ndarray, bp: np.ndarray):
-    """Solve [[As, Ws], [Ws^T, blockdiag(Us)]] [x; y] = [bg; bp] (shapes as in Normal) by
-    eliminating the poses; LinAlgError when a block or the reduced system is singular."""
-    ns = len(As)
-    if len(Us):
-        UiWt = np.linalg.solve(Us, Ws.transpose(0, 2, 1))  # (V, 6, ns)
-        Uib = np.linalg.solve(Us, bp[:, :, None])[:, :, 0]  # (V, 6)
-        S = As - np.einsum("vgk,vkh->gh", Ws, UiWt)
-        rhs = bg - np.einsum("vgk,vk->g", Ws, Uib)
-    else:
-        UiWt, Uib, S, rhs = np.zeros((0, 6, ns)), np.zeros((0, 6)), As, bg
-    x = np.linalg.solve(S, rhs) if ns else np.zeros(0)
-    y = Uib - np.einsum("vkg,g->vk", UiWt, x)
-    return x, y
-
-
-@dataclass
-class Covariance:
-    """``(J^T J)^-1`` in blocks (unscaled: multiply by the variance factor), ns = n_shared.
-
-    shared : (ns, ns); cross : (V, ns, 6) shared x pose of view v; poses : (V, 6, 6).
-    ``full()`` gives the whole (n, n) matrix in Layout column order (pose-pose couplings
-    between views included).
-    """
-
-    shared: np.ndarray
-    cross: np.ndarray
-    poses: np.ndarray
-    _parts: tuple | None = None  # (Si, B, Ui, dg, dp) of the Schur inverse
-    _full: np.ndarray | None = None
-
-    def view_block(self, v: int) -> np.ndarray:
-        """(ns + 6, ns + 6) covariance of the shared parameters and the pose of view v."""
-        return np.block([[self.shared, self.cross[v]], [self.cross[v].T, self.poses[v]]])
-
-    def full(self) -> np.ndarray:
-        if self._full is not None:
-            return self._full
-        Si, B, Ui, dg, dp = self._parts
-        ns, V = len(Si), len(Ui)
-        Bf = B.transpose(1, 0, 2).reshape(ns, 6 * V)
-        C = np.zeros((ns + 6 * V, ns + 6 * V))
-        C[:ns, :ns] = Si
-        C[:ns, ns:] = -Si @ Bf
-        C[ns:, :ns] = C[:ns, ns:].T
-        C[ns:, ns:] = Bf.T @ Si @ Bf
-        for v in range(V):
-            c = slice(ns + 6 * v, ns + 6 * v + 6)
-            C[c, c] += Ui[v]
-        d = np.concatenate([dg, dp.ravel()])
-        return C / np.outer(d, d)
-
-    @classmethod
-    def from_full(cls, C: np.ndarray, n_shared: int, n_views: int) -> "Covariance":
-        ns = n_shared
-        cross = np.stack([C[:ns, ns + 6 * v:ns + 6 * v + 6] for v in range(n_views)]) if n_views \
-            else np.zeros((0, ns, 6))
-        poses = np.stack([C[ns + 6 * v:ns + 6 * v + 6, ns + 6 * v:ns + 6 * v + 6] for v in range(n_views)]) \
-            if n_views else np.zeros((0, 6, 6))
-        return cls(C[:ns, :ns], cross, poses, None, C)
-
-
-def covariance(ne: Normal) -> Covariance:
-    """``(J^T J)^-1`` by the Schur complement on the column-normalized blocks.
-
-    The shared block is the inverse of the reduced (Schur) matrix; raises
-    np.linalg.LinAlgError when a pose block or the reduced matrix is singular.
-    """
-    As, Ws, Us, _, _, dg, dp = _normalized(ne)
-    ns, V = len(As), len(Us)
-    Ui = np.linalg.inv(Us) if V else np.zeros((0, 6, 6))
-    B = Ws @ Ui  # (V, ns, 6)
-    S = As - np.einsum("vgk,vhk->gh", B, Ws) if V else As
-    S = 0.5 * (S + S.T)
-    Si = np.linalg.inv(S) if ns else np.zeros((0, 0))
-    SiB = Si @ B  # (V, ns, 6)
-    cross = -SiB / dg[None, :, None] / dp[:, None, :]
-    poses = (Ui + np.einsum("vgk,vgl->vkl", B, SiB)) / dp[:, :, None] / dp[:, None, :]
-    return Covariance(Si / np.outer(dg, dg), cross, poses, (Si, B, Ui, dg, dp))
-
-
 def leverages(st: State, data: Data, lay: Layout, w: dict[str, Any], cov: Covariance, *,
               chunk_rows: int | None = None) -> np.ndarray:
     """Hat diagonal ``h_i = J_i (J^T J)^-1 J_i^T`` (m,), in evaluate's row order.
@@ -653,55 +524,21 @@ def leverages(st: State, data: Data, lay: Layout, w: dict[str, Any], cov: Covari
     return h
 
 
-@dataclass
-class LMInfo:
-    iterations: int
-    cost: float
-    initial_cost: float
-    converged: bool
-    message: str
-
-
 def solve_lm(st: State, data: Data, lay: Layout, w: dict[str, Any], *, max_iterations: int = 100,
              ftol: float = 1e-12, xtol: float = 1e-10) -> tuple[State, LMInfo]:
-    """Levenberg-Marquardt on the exact normal equations (Schur complement over the poses).
-
-    Each iteration solves ``(D^-1 J^T J D^-1 + lam I) s = -D^-1 J^T r``, D the column norms
-    of J, for the step ``D^-1 s``; stops when the cost decrease < ftol * cost or |s| <
-    xtol (1 + sqrt(n)). Memory: the blocks of :class:`Normal` plus one piece of Jacobian.
-    """
-    ne = normal_equations(st, data, lay, w)
-    cost = ne.cost
-    cost0 = cost
-    lam = 1e-3
+    """Levenberg-Marquardt (tofcal.solve.lm.levenberg_marquardt, the one LM core) on the
+    exact normal equations of this problem; memory: the blocks of :class:`Normal` plus one
+    piece of Jacobian."""
     if lay.n == 0:
-        return st, LMInfo(0, cost, cost, True, "nothing to optimize")
-    for it in range(1, max_iterations + 1):
-        As, Ws, Us, gs, gps, dg, dp = _normalized(ne)
-        eye_g, eye_p = np.eye(len(As)), np.eye(6)
-        accepted = False
-        while lam < 1e12:
-            try:
-                x, y = _schur_solve(As + lam * eye_g, Ws, Us + lam * eye_p, -gs, -gps)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            step_s = np.concatenate([x, y.ravel()])
-            cand = lay.apply(st, step_s / np.concatenate([dg, dp.ravel()]))
-            r_new = evaluate(cand, data, lay, w, jac=False)
-            cost_new = 0.5 * float(r_new @ r_new)
-            if np.isfinite(cost_new) and cost_new <= cost:
-                accepted = True
-                break
-            lam *= 10
-        if not accepted:
-            # no decrease possible at any damping: at a minimum to working precision
-            return st, LMInfo(it, cost, cost0, True, "no further decrease")
-        decrease = cost - cost_new
-        st, cost = cand, cost_new
-        lam = max(lam / 10, 1e-12)
-        small_step = np.linalg.norm(step_s) < xtol * (1.0 + np.sqrt(lay.n))
-        if decrease <= ftol * max(cost, 1e-300) or small_step:
-            return st, LMInfo(it, cost, cost0, True, "converged")
-        ne = normal_equations(st, data, lay, w)
-    return st, LMInfo(max_iterations, cost, cost0, False, f"no convergence after {max_iterations} iterations")
+        r = evaluate(st, data, lay, w, jac=False)
+        c = 0.5 * float(r @ r)
+        return st, LMInfo(0, c, c, True, "nothing to optimize")
+
+    def cost(s: State):
+        r = evaluate(s, data, lay, w, jac=False)
+        return 0.5 * float(r @ r), None
+
+    return levenberg_marquardt(
+        cost, lambda s, _: normal_equations(s, data, lay, w),
+        lambda s, dg, dp: lay.apply(s, np.concatenate([dg, dp.ravel()])), st, n_params=lay.n,
+        max_iterations=max_iterations, ftol=ftol, xtol=xtol)

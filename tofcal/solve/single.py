@@ -414,7 +414,7 @@ def calibrate_single(object_points: Sequence[np.ndarray], image_points: Sequence
         excluded[v] = "excluded by hand"
     for i, v in enumerate(names):
         if v not in excluded and len(obj[i]) < MIN_POINTS_PER_VIEW:
-            excluded[v] = (f"board not detected" if len(obj[i]) == 0
+            excluded[v] = ("board not detected" if len(obj[i]) == 0
                            else f"only {len(obj[i])} points (need {MIN_POINTS_PER_VIEW})")
     active = [i for i, v in enumerate(names) if v not in excluded]
     _require_views(active, names, min_views)
