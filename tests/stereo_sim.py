@@ -12,7 +12,7 @@ import numpy as np
 from tofcal.board import Board
 from tofcal.camera import CameraModel
 from tofcal.geometry import R_from_rvec, pixel_grid, project_points, transform
-from tofcal.solve import _kernels as K
+from tofcal import projection as K
 from tofcal.solve.depth_model import get_model
 from tofcal.solve.stereo import StereoView
 

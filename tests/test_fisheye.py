@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tofcal.solve import _kernels as K
+from tofcal import projection as K
 
 #: a 1280x960 camera with a 120 deg horizontal field of view: an equidistant lens maps 60 deg
 #: to u - cx = fx theta_d(60 deg) = 1.096 fx = 640 px, so fx = 584 (370 = 640 / tan(60 deg)

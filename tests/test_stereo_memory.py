@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from stereo_sim import rig_weights, two_camera_problem
 from tofcal.board import Board
-from tofcal.solve import _kernels as K
+from tofcal import projection as K
 from tofcal.solve import _rig_problem as P
 from tofcal.solve.depth_model import get_model
 from tofcal.solve.rig import _residual_sigmas

@@ -58,36 +58,18 @@ def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec())))
 
 
-def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Apply OpenCV distortion (k1 k2 p1 p2 k3 [k4 k5 k6]) to (N, 2) normalized coordinates."""
-    d = np.zeros(8)
-    dist = np.asarray(dist, float).ravel()
-    d[: len(dist)] = dist
-    k1, k2, p1, p2, k3, k4, k5, k6 = d
-    x, y = xy[:, 0], xy[:, 1]
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=1)
-
-
 def _kernel_intrinsics(camera: CameraModel) -> np.ndarray:
     return np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist], float)
 
 
 def project_points(points_cam: np.ndarray, camera: CameraModel) -> np.ndarray:
     """(N, 3) points in the camera frame (mm) -> (N, 2) pixels through ``camera.lens_model``
-    (OpenCV's model as cv2.projectPoints; ``fisheye`` as cv2.fisheye.projectPoints, by the
-    projection kernel tofcal.solve._kernels)."""
-    p = _as_points(points_cam, 3)
-    if camera.lens_model == "fisheye":
-        from .solve._kernels import project
+    by the one projection kernel (tofcal.projection: the OpenCV models as cv2.projectPoints,
+    ``fisheye`` as cv2.fisheye.projectPoints)."""
+    from .projection import project
 
-        return project(p, _kernel_intrinsics(camera), jac=False, lens_model="fisheye")[0]
-    xy = p[:, :2] / p[:, 2:3]
-    xyd = distort_normalized(xy, camera.dist_array)
-    return np.stack([camera.fx * xyd[:, 0] + camera.cx, camera.fy * xyd[:, 1] + camera.cy], axis=1)
+    lens = "fisheye" if camera.lens_model == "fisheye" else "opencv"
+    return project(_as_points(points_cam, 3), _kernel_intrinsics(camera), jac=False, lens_model=lens)[0]
 
 
 def undistort_pixels(pixels: np.ndarray, camera: CameraModel, *, iterations: int = 100,
@@ -95,13 +77,13 @@ def undistort_pixels(pixels: np.ndarray, camera: CameraModel, *, iterations: int
     """(N, 2) distorted pixels -> (N, 2) normalized undistorted coordinates (x/z, y/z).
 
     OpenCV models: cv2.undistortPoints; ``fisheye``: Newton on the ray angle (the projection
-    kernel, tofcal.solve._kernels.undistort), NaN for a pixel beyond the model's 90 degrees.
+    kernel, tofcal.projection.undistort), NaN for a pixel beyond the model's 90 degrees.
     """
     import cv2
 
     px = _as_points(pixels, 2, "pixels")
     if camera.lens_model == "fisheye":
-        from .solve._kernels import undistort
+        from .projection import undistort
 
         return undistort(px, _kernel_intrinsics(camera), lens_model="fisheye",
                          iterations=iterations)

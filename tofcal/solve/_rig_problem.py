@@ -3,7 +3,7 @@
 Private to tofcal.solve.rig. Parameters (docs/conventions.md for the frames):
 
 - every camera's intrinsics ``[fx, fy, cx, cy, dist...]`` (each entry free or fixed), its
-  lens model from tofcal.solve._kernels;
+  lens model from tofcal.projection;
 - every camera's pose in the reference camera frame, ``R_ref_cam, t_ref_cam_mm``
   (``X_ref = R_ref_cam @ X_cam + t_ref_cam``; the reference camera's is the identity, held);
 - each ToF camera's depth correction parameters (tofcal.solve.depth_model);
@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
-from . import _kernels as K
+from .. import projection as K
 from .depth_model import DepthCorrection
 from .lm import Covariance, LMInfo, Normal, levenberg_marquardt
 from .lm import covariance as covariance  # the problem's covariance is the one of tofcal.solve.lm

@@ -41,10 +41,10 @@ def project_with_jacobian(points_obj: np.ndarray, rvec: np.ndarray, tvec: np.nda
     dist : (n,) distortion of ``lens_model`` (OpenCV order, n <= 8; or fisheye k1..k4).
     Returns ``px`` (N, 2) and ``J`` (2N, 10 + n): rows x0, y0, x1, y1, ...; columns
     rvec (3), tvec (3), fx, fy, cx, cy, dist (n), as cv2.projectPoints lays them out.
-    Computed by :func:`tofcal.solve._kernels.project_board` (checked against finite
+    Computed by :func:`tofcal.projection.project_board` (checked against finite
     differences and cv2.projectPoints in tests/test_lm.py).
     """
-    from ._kernels import project_board
+    from ..projection import project_board
 
     p = np.asarray(points_obj, dtype=np.float64).reshape(-1, 3)
     intr = np.concatenate([[fx, fy, cx, cy], np.asarray(dist, dtype=np.float64).ravel()])

@@ -3,7 +3,7 @@
 The model is OpenCV's pinhole camera with ``opencv5`` (k1 k2 p1 p2 k3) or ``opencv8``
 (rational, + k4 k5 k6) distortion, or cv2.fisheye's equidistant ``fisheye`` (k1 k2 k3 k4,
 for wide lenses: 120 degrees and more); every model projects through the one kernel,
-tofcal.solve._kernels. Poses are ``R_cam_board, t_cam_board`` (board points to camera frame,
+tofcal.projection. Poses are ``R_cam_board, t_cam_board`` (board points to camera frame,
 mm). Conventions: docs/conventions.md. Standard errors are
 ``sigma^2 (J^T J)^-1`` with ``sigma^2 = SSR / (2N - n_params)`` (what MATLAB reports; MATLAB
 and Bouguet's toolbox quote about 3x these as "uncertainty").
@@ -20,7 +20,7 @@ import numpy as np
 from ..camera import DIST_NAMES, LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..report.stats import error_stats, per_view_entry
-from ._kernels import project_board
+from ..projection import project_board
 from .lm import block_covariance, solve_block_lm
 
 MIN_POINTS_PER_VIEW = 6
