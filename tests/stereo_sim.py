@@ -13,7 +13,7 @@ from tofcal.board import Board
 from tofcal.camera import CameraModel
 from tofcal.geometry import R_from_rvec, pixel_grid, project_points, transform
 from tofcal import projection as K
-from tofcal.solve.depth_model import get_model
+from tofcal.depth_model import get_model
 from tofcal.solve.stereo import StereoView
 
 

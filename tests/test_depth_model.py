@@ -10,7 +10,7 @@ from tofcal.camera import CameraModel
 from tofcal.errors import InputError
 from tofcal.geometry import R_from_rvec
 from tofcal.rig import DepthModel
-from tofcal.solve.depth_model import REGISTRY, get_model, max_abs_error
+from tofcal.depth_model import REGISTRY, get_model, max_abs_error
 from tofcal.solve.depth_samples import board_region_mask, extract_depth_samples
 
 PARAMS = {"scale_offset": [1.006, -8.0], "offset": [4.5], "scale_offset_quadratic": [0.995, 6.0, 2.5]}

@@ -14,7 +14,7 @@ from tofcal.board import Board
 from tofcal.errors import InputError, SolveError
 from tofcal.geometry import rotation_angle_deg
 from tofcal.solve import _rig_problem as P
-from tofcal.solve.depth_model import get_model, max_abs_error
+from tofcal.depth_model import get_model, max_abs_error
 from tofcal.solve.rig import RigCamera, RigOptions, calibrate_rig
 
 BOARD = Board.parse("checkerboard:9x6:40")
@@ -187,3 +187,21 @@ def test_rig_input_errors():
             v.points.pop("right", None)
     with pytest.raises(SolveError, match="camera right shares no view with the left camera"):
         calibrate_rig(views, BOARD, rig.rig_cameras())
+
+
+def test_spanning_tree_ties_are_broken_the_same_way_every_run():
+    """Equal shared-view counts: the tree (and so the start and the depth samples) must not
+    depend on set iteration order (PYTHONHASHSEED); the camera nearer the reference, then
+    the earlier camera, wins."""
+    import subprocess
+    import sys
+
+    from tofcal.solve.rig import spanning_tree
+
+    shared = {("a", "b"): 5, ("a", "c"): 5, ("b", "d"): 3, ("c", "d"): 3}
+    assert spanning_tree(["a", "b", "c", "d"], "a", shared) == [("a", "b"), ("a", "c"), ("b", "d")]
+    code = ("from tofcal.solve.rig import spanning_tree; print(spanning_tree(list('abcdefgh'), 'a', "
+            "{(x, y): 2 for x in 'abcdefgh' for y in 'abcdefgh' if x < y}))")
+    outs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           env={"PYTHONHASHSEED": str(h), "PATH": ""}).stdout for h in range(4)}
+    assert len(outs) == 1, outs

@@ -14,7 +14,7 @@ from tofcal.board import Board
 from tofcal.errors import SolveError
 from tofcal.geometry import rotation_angle_deg
 from tofcal.solve import _rig_problem as P
-from tofcal.solve.depth_model import get_model, max_abs_error
+from tofcal.depth_model import get_model, max_abs_error
 from tofcal.solve.rig import plane_alignment
 from tofcal.solve.stereo import calibrate_stereo, results_dict
 

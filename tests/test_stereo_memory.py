@@ -18,7 +18,7 @@ from stereo_sim import rig_weights, two_camera_problem
 from tofcal.board import Board
 from tofcal import projection as K
 from tofcal.solve import _rig_problem as P
-from tofcal.solve.depth_model import get_model
+from tofcal.depth_model import get_model
 from tofcal.solve.rig import _residual_sigmas
 from tofcal.solve.rig import leverages_dense as _leverages
 

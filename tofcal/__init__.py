@@ -30,7 +30,7 @@ _EXPORTS = {
     "RigOptions": "tofcal.solve.rig", "RigResult": "tofcal.solve.rig",
     "calibrate_stereo": "tofcal.solve.stereo", "calibrate_single": "tofcal.solve.single",
     # data types
-    "Board": "tofcal.board", "CameraModel": "tofcal.camera", "Rig": "tofcal.rig", "DepthModel": "tofcal.solve.depth_model",
+    "Board": "tofcal.board", "CameraModel": "tofcal.camera", "Rig": "tofcal.rig", "DepthModel": "tofcal.depth_model",
     "CaptureSet": "tofcal.capture", "CameraSpec": "tofcal.capture", "load_capture_set": "tofcal.capture",
     "detect_set": "tofcal.detect.stage", "DetectionSet": "tofcal.detect.stage",
     # files

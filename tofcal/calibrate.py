@@ -206,7 +206,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     """
     from .detect.stage import DetectionSet
     from .formats.results import provenance
-    from .solve.depth_model import get_model
+    from .depth_model import get_model
     from .solve.results_io import rig_results
     from .solve.rig import RigCamera, RigOptions, RigView
     from .solve.rig import calibrate_rig as solve_rig
@@ -396,7 +396,7 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
     the registered-depth mode (no ir/: depth registered to the colour camera) and pitch
     matching. Messages go to ``on_note`` (warnings start with ``"warning: "``)."""
     from .formats.results import provenance
-    from .solve.depth_model import get_model
+    from .depth_model import get_model
     from .solve.stereo import calibrate_stereo, results_dict, stereo_views
 
     notes: list[str] = []

@@ -104,10 +104,12 @@ class CameraModel:
         return replace(self, **changes)
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
-        """Project (N, 3) points in this camera's frame (mm) to (N, 2) px."""
-        from .geometry import project_points
+        """Project (N, 3) points in this camera's frame (mm) to (N, 2) px (tofcal.projection)."""
+        from .projection import project
 
-        return project_points(points_cam, self)
+        p = np.asarray(points_cam, dtype=float).reshape(-1, 3)
+        intr = np.array([self.fx, self.fy, self.cx, self.cy, *self.dist], float)
+        return project(p, intr, jac=False, lens_model="fisheye" if self.lens_model == "fisheye" else "opencv")[0]
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -1,5 +1,5 @@
 """An RGB + ToF rig: two cameras, the ToF->RGB extrinsics and the ToF depth correction
-(tofcal.solve.depth_model.DepthModel, the one depth-correction type).
+(tofcal.depth_model.DepthModel, the one depth-correction type).
 
 Frames (docs/conventions.md): ``X_rgb = R_rgb_tof @ X_tof + t_rgb_tof_mm``.
 """
@@ -13,7 +13,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .errors import InputError
-from .solve.depth_model import DepthModel as _DepthModel
+from .depth_model import DepthModel as _DepthModel
 
 # the one depth-correction type (re-exported here, where the rig types live)
 DepthModel = _DepthModel

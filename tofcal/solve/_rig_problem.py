@@ -39,7 +39,7 @@ import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from .. import projection as K
-from .depth_model import DepthCorrection
+from ..depth_model import DepthCorrection
 from .lm import Covariance, LMInfo, Normal, levenberg_marquardt
 from .lm import covariance as covariance  # the problem's covariance is the one of tofcal.solve.lm
 

@@ -30,7 +30,7 @@ from ..camera import LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..geometry import R_from_rvec, rotation_angle_deg, rvec_from_R
 from . import _rig_problem as P
-from .depth_model import DepthCorrection, get_model
+from ..depth_model import DepthCorrection, get_model
 from .depth_samples import DEFAULT_SAMPLES, DepthSamples, extract_depth_samples
 
 INTR_NAMES = ("fx", "fy", "cx", "cy")
@@ -398,13 +398,14 @@ def reconcile_order(views: list[RigView], board: Board, cam_a: str, model_a: Cam
 def spanning_tree(cameras: Sequence[str], reference: str, shared: Mapping[tuple[str, str], int]
                   ) -> list[tuple[str, str]]:
     """Edges (parent, child) of a maximum spanning tree from ``reference`` (Prim), the
-    weight of an edge being the number of views both cameras saw; cameras sharing no view
-    with the tree are left out (the caller decides what to do with them)."""
-    inside = {reference}
+    weight of an edge being the number of views both cameras saw (ties: the camera nearer
+    the reference in the tree, then the earlier in ``cameras``: deterministic); cameras
+    sharing no view with the tree are left out (the caller decides what to do with them)."""
+    inside = [reference]
     edges: list[tuple[str, str]] = []
     while True:
         best = None
-        for a in inside:
+        for a in inside:  # in tree order, then camera order: ties broken the same way every run
             for b in cameras:
                 if b in inside:
                     continue
@@ -414,7 +415,7 @@ def spanning_tree(cameras: Sequence[str], reference: str, shared: Mapping[tuple[
         if best is None:
             return edges
         edges.append((best[1], best[2]))
-        inside.add(best[2])
+        inside.append(best[2])
 
 
 # --- the solve -----------------------------------------------------------------------------------

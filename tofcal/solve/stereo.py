@@ -20,7 +20,7 @@ from ..camera import LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..geometry import rvec_from_R
 from ..rig import DepthModel, Rig
-from .depth_model import DepthCorrection, get_model
+from ..depth_model import DepthCorrection, get_model
 from .depth_samples import DEFAULT_SAMPLES
 from .results_io import extrinsics_entry
 from .rig import RigCamera, RigOptions, RigResult, RigView, calibrate_rig, reconcile_order
