@@ -1,4 +1,4 @@
-"""The goals of issues 3, 4 and 7, each checked against the numbers of one run.
+"""The goals of issues 3, 4, 7 and 12, each checked against the numbers of one run.
 
 :func:`evaluate` returns one row per goal: what it asks, the issue, the measured value,
 the target and pass / fail (None = not measured in this run, with the reason). Nothing
@@ -163,7 +163,88 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      f"<= {limit:.2f} MiB (depth map + detections)" if limit else "n/a",
                      (lambda x: x <= limit * 1.1 + 0.05) if limit else None, fmt="{:.2f} MiB",
                      note=f"one decoded RGB image is {held.get('rgb_image_u8', 0):.1f} MiB" if held else ""))
+    rows += rig_goals(results)
     return rows
+
+
+# --- issue 12: the N-camera rig --------------------------------------------------------------------
+
+#: robot rig: (camera, translation limit mm, rotation limit deg) of tofcal's extrinsics to the
+#: reference (left) camera; the colour pair is right -> left
+ROBOT_EXTRINSICS = (("right", 0.3, 0.02), ("tof", 1.0, 0.03))
+ROBOT_COLOUR, ROBOT_TOF = ("left", "right"), ("tof",)
+RIG_BASELINES = (("opencv_multiview", "cv2.calibrateMultiview"), ("mrcal", "mrcal.optimize"))
+
+
+def _rig_label(results: dict[str, Any], rig: str) -> tuple[str | None, dict[str, Any] | None]:
+    """The aggregate label of the plan's first ``rig`` entry, and that entry."""
+    from .rig import set_label
+
+    for e in results["plan"].get("rig") or []:
+        if e["rig"] == rig:
+            label = set_label({"rig": rig, "scale": e.get("scale", 1.0), "n_views": e["n_views"]})
+            agg = (results.get("rig") or {}).get("aggregate", {})
+            return (label if label in agg else None), e
+    return None, None
+
+
+def rig_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 12 on the plan's robot set (every extrinsic, focal lengths, tofcal's extrinsic
+    error against cv2.calibrateMultiview's and mrcal's) and phone set (the fisheye ultra-wide's
+    projection difference over the image it saw)."""
+    from .rig import rig_metric
+
+    agg = (results.get("rig") or {}).get("aggregate", {})
+    rows: list[dict[str, Any]] = []
+    label, entry = _rig_label(results, "robot")
+    g = agg.get(label, {}) if label else {}
+    m = lambda method, cam, name: rig_metric(agg, label, method, cam, name) if label else None  # noqa: E731
+    if label:
+        over = f"{label}, mean over {len(g['seeds'])} seed(s)"
+        tf = g["methods"]["tofcal_depth"]
+        if tf["n_failed"]:
+            over += f"; tofcal FAILED on {tf['n_failed']} seed(s): {'; '.join(map(str, tf['errors_failed']))[:200]}"
+    else:
+        over = "robot rig not in this run" if entry is None else "robot rig not run"
+    for cam, t_lim, r_lim in ROBOT_EXTRINSICS:
+        what = "right->left (colour pair)" if cam == "right" else f"{cam}->left"
+        rows.append(_row(f"robot: {what} translation error", "12", m("tofcal_depth", cam, "t_err_mm"),
+                         f"<= {t_lim:g} mm", lambda x, t_lim=t_lim: x <= t_lim, fmt="{:.3f} mm", note=over))
+        rows.append(_row(f"robot: {what} rotation error", "12", m("tofcal_depth", cam, "r_err_deg"),
+                         f"<= {r_lim:g} deg", lambda x, r_lim=r_lim: x <= r_lim, fmt="{:.4f} deg", note=over))
+    worse = lambda cams: _max(*(m("tofcal_depth", c, "f_err_pct") for c in cams)) if label else None  # noqa: E731
+    rows.append(_row("robot: colour fx, fy error (worst of left, right)", "12", worse(ROBOT_COLOUR), "<= 0.03 %",
+                     lambda x: x <= 0.03, fmt="{:.4f} %", note=over))
+    rows.append(_row("robot: ToF fx, fy error (worse of the two)", "12", worse(ROBOT_TOF), "<= 0.1 %",
+                     lambda x: x <= 0.1, fmt="{:.4f} %", note=over))
+    for key, name in RIG_BASELINES:
+        for cam, _, _ in ROBOT_EXTRINSICS:
+            for metric_key, what in (("t_err_mm", "translation"), ("r_err_deg", "rotation")):
+                base = m(key, cam, metric_key)
+                note = over + f"; ratio of the means (tofcal {_fmt(m('tofcal_depth', cam, metric_key))}, "
+                if base is None and label and g["methods"][key]["n_failed"]:
+                    errs = "; ".join(map(str, g["methods"][key]["errors_failed"]))[:200]
+                    note += f"{name} FAILED on {g['methods'][key]['n_failed']} seed(s): {errs})"
+                else:
+                    note += f"{name} {_fmt(base)})"
+                rows.append(_row(f"robot: tofcal / {name} {cam} {what} error", "12",
+                                 ratio(m("tofcal_depth", cam, metric_key), base), "<= 0.5",
+                                 lambda x: x <= 0.5, fmt="{:.3f}", note=note))
+    label, entry = _rig_label(results, "phone")
+    lm = ((agg.get(label) or {}).get("methods", {}).get("tofcal_depth", {}).get("lens_models") or {}) if label else {}
+    if label:
+        note = (f"{label}, mean over {len(agg[label]['seeds'])} seed(s); tofcal's wide lens model "
+                f"{lm.get('wide')}; over the convex hull of the board points it saw")
+    else:
+        note = "phone rig not in this run's plan" if entry is None else "phone rig not run"
+    v = rig_metric(agg, label, "tofcal_depth", "wide", "proj_max_px") if label else None
+    rows.append(_row("phone: ultra-wide (fisheye) max projection difference", "12", v, "<= 0.5 px",
+                     lambda x: x <= 0.5 and lm.get("wide") == "fisheye", fmt="{:.3f} px", note=note))
+    return rows
+
+
+def _fmt(x: float | None) -> str:
+    return "not measured" if x is None else f"{x:.3g}"
 
 
 def _main_detection(results: dict[str, Any]) -> dict[str, Any]:

@@ -88,6 +88,8 @@ def render(results: dict[str, Any]) -> str:
         L += _timing(results["timing"])
     if results.get("memory"):
         L += _memory(results["memory"])
+    if results.get("rig"):
+        L += _rig(results, goals)
     if results.get("realdata"):
         L += _realdata(results["realdata"])
     return "\n".join(L).rstrip() + "\n"
@@ -372,4 +374,66 @@ def _realdata(rd: dict[str, Any]) -> list[str]:
             else:
                 L += [f"`tofcal calibrate stereo` with the registered depth failed (exit {reg.get('returncode')}): "
                       f"{' '.join(reg.get('stderr_tail', []))[:300]}", ""]
+    return L
+
+
+def _rig(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
+    from .rig import RIG_METHODS
+
+    rg = results["rig"]
+    syn = rg.get("synth", {})
+    L = ["## N-camera rig (issue 12)", "",
+         "Synthetic rigs of `tofcal.synth_rigs` (`tofcal synth --rig robot|phone`), detected once per set "
+         "(`tofcal.detect.stage.detect_set`); every solver works from those detections: tofcal's "
+         "`calibrate_rig` (default options, then `use_depth=False`), `cv2.calibrateMultiview` (board in metres, "
+         "detection mask, its own intrinsics initialization) and one `mrcal.optimize` over all cameras "
+         "(seeded by `mrcal.seed_stereographic`, no outlier rejection or regularization), the latter two on "
+         "the full-board corners. Errors against the truth by `compare_rig_to_truth`, |estimate - truth|, "
+         "mean ± std over seeds: extrinsics of each camera to the reference; f = the worse of fx, fy; "
+         "proj = the largest projection difference of the estimated and the true lens over the image "
+         "region the camera saw; depth = the worst corrected-depth error over the valid range (tofcal "
+         "with depth residuals only). Time: the library call of each solver in this run, and its ratio "
+         "to cv2.calibrateMultiview's on the same set.",
+         "", f"Rendering: {len(syn.get('rendered', {}))} rig set(s) rendered now, the rest cached "
+         f"({_f(syn.get('seconds'), '{:.0f}')} s).", ""]
+    for label, g in rg.get("aggregate", {}).items():
+        sizes = ", ".join(f"{c} {g['kinds'].get(c, '')} {'x'.join(map(str, g['image_sizes'].get(c, [])))} "
+                          f"{g['lens_models'].get(c, '')}" for c in g["cameras"])
+        L += [f"### {label} (seeds {', '.join(map(str, g['seeds']))}; reference {g['reference']})", "",
+              f"Cameras: {sizes}.", ""]
+        rows = []
+        for cam in g["cameras"]:
+            for m, name in RIG_METHODS.items():
+                e = g["methods"].get(m)
+                if not e:
+                    continue
+                if not e["n_ok"]:
+                    err = "; ".join(sorted({str(x) for x in e["errors_failed"] if x}))[:200]
+                    rows.append([cam, name, f"failed: {err}"] + ["–"] * 5)
+                    continue
+                me = e["cameras"].get(cam, {})
+                rows.append([cam, name + (f" ({e['n_failed']} seed(s) failed)" if e["n_failed"] else ""),
+                             _ms(me.get("t_err_mm"), "{:.3f}"), _ms(me.get("r_err_deg"), "{:.4f}"),
+                             _ms(me.get("f_err_pct"), "{:.4f}"), _ms(me.get("pp_px"), "{:.3f}"),
+                             _ms(me.get("proj_max_px"), "{:.3f}"), _ms(me.get("depth_err_mm"), "{:.2f}")])
+        L += _table(["camera", "solver", "t err (mm)", "r err (deg)", "f err (%)", "pp err (px)", "proj (px)",
+                     "depth err (mm)"], rows)
+        t_rows = []
+        for m, name in RIG_METHODS.items():
+            e = g["methods"].get(m)
+            if not e or not e["n_ok"]:
+                continue
+            lms = ", ".join(f"{c} {v}" for c, v in (e.get("lens_models") or {}).items())
+            t_rows.append([name, _ms(e["time_s"], "{:.2f}"), _ms(e["time_ratio_to_opencv"], "{:.1f}"), lms])
+        L += _table(["solver", "time (s)", "time / cv2.calibrateMultiview", "lens models"], t_rows)
+        det = g.get("detection", {})
+        L += ["Detection (pooled over seeds): " + "; ".join(
+            f"{c} {d['found']}/{d['images']} full boards (the truth: {d['truth_visible']} seen whole), "
+            f"median corner error {_f(d['median_err_px'], '{:.3f}')} px, wrong grids {d['n_wrong']}"
+            for c, d in det.items()) + f"; detection {_ms(g.get('detect_time_s'), '{:.1f}')} s per set.", ""]
+    rg_goals = [g for g in goals if g["issue"] == "12"]
+    if rg_goals:
+        L += ["Goals of issue 12 (also in the goal table above):", ""]
+        L += _table(["goal", "measured", "target", "verdict", "note"],
+                    [[g["goal"], g["measured_text"], g["target"], _verdict(g["pass"]), g["note"]] for g in rg_goals])
     return L

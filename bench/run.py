@@ -6,9 +6,10 @@
 Everything in the output files comes from this run: accuracy against ground truth on
 synthetic rigs for tofcal, the OpenCV-only pipeline and mrcal on the same inputs;
 efficiency against the Jacobian-predicted errors; detection rate, corner error and speed;
-wall time per stage; peak memory; the real image sets. bench/README.md explains each
-figure. Synthetic sets are cached in bench/out/sets/ (re-runs skip the rendering); the
-detection stage is run and timed every time.
+wall time per stage; peak memory; the real image sets; the N-camera rigs against
+cv2.calibrateMultiview and mrcal (bench/rig.py). bench/README.md explains each figure.
+Synthetic sets are cached in bench/out/sets/ (re-runs skip the rendering); the detection
+stage is run and timed every time.
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ PLANS: dict[str, dict[str, Any]] = {
                   "n_images": {"1280x960": 3, "12MP": 1}},
         "memory": {"with_detections": [10, 20, 40], "full_run": [40]},
         "realdata": ["bouguet-calib-example", "digua-tof-rgb", "poveryang-tof100", "primesense-rgbd-taodu"],
+        # issue 12: the N-camera rigs of tofcal.synth_rigs. The phone at scale 0.25: main
+        # 1000x750, ultra-wide (fisheye) 500x375, ToF 160x120 (the library scales every camera)
+        "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0, 1, 2], "n_views": 20},
+                {"rig": "phone", "scale": 0.25, "seeds": [0], "n_views": 20}],
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -51,6 +56,7 @@ PLANS: dict[str, dict[str, Any]] = {
         "speed": {"sizes": {"1280x960": (1280, 960)}, "n_images": {"1280x960": 1}},
         "memory": {"with_detections": [4, 8], "full_run": []},
         "realdata": ["bouguet-calib-example"],
+        "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0], "n_views": 8}],
     },
 }
 
@@ -153,6 +159,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "memory"):
             results["memory"] = _memory(plan, cfgs, kept, work)
 
+    if "rig" in sections and plan.get("rig"):
+        from bench import rig
+
+        with timed(sec_t, "rig"):
+            results["rig"] = rig.run_rig(plan["rig"], work=work / "rig", jobs=jobs)
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -220,10 +232,15 @@ def _dry_run(plan: dict[str, Any]) -> int:
             n = cached_views(c)
             state = "cached" if n >= c.n_views else f"to render ({n} cached)"
             print(f"{section:10s} {set_name(c)}  {c.n_views:3d} views  {state}")
+    from bench.rig import _complete, plan_rig_configs, rig_set_dir, rig_set_name
+
+    for c in plan_rig_configs(plan.get("rig")):
+        state = "cached" if _complete(rig_set_dir(c)) else "to render"
+        print(f"{'rig':10s} {rig_set_name(c)}  {c.synth.n_views:3d} views  {state}")
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig")
 
 
 def main(argv: list[str] | None = None) -> int:
