@@ -23,6 +23,11 @@ TINY_PLAN = {
     "speed": {"sizes": {"small": (320, 240)}, "n_images": {"small": 1}},
     "memory": {"with_detections": [3], "full_run": []},
     "realdata": ["poveryang-tof100"],  # looked up in an empty folder: reported absent
+    # the N-camera section on the smallest robot set that still ties every camera: half-size
+    # images (640x480 colour, 88x72 ToF), 5 views of which 2 miss a camera on purpose, lighter
+    # supersampling (~10 s, most of it the detector giving up on the views a camera misses)
+    "rig": [{"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 5,
+             "synth": {"supersample": 2, "tof_supersample": 4, "border_margin_px": 5.0}}],
 }
 
 
@@ -89,6 +94,26 @@ def test_every_section_ran_on_the_tiny_set(bench_run):
 
     assert r["realdata"]["poveryang-tof100"]["present"] is False
 
+    # the N-camera section: one set, every solver on the same detections, scored per camera
+    rg = r["rig"]
+    [rrow] = rg["rows"]
+    assert rrow["cameras"] == ["left", "right", "tof"] and rrow["reference"] == "left"
+    assert rrow["times_s"]["detect"] > 0
+    assert set(rrow["methods"]) == {"tofcal_depth", "tofcal_nodepth", "opencv_multiview", "mrcal"}
+    for m, e in rrow["methods"].items():
+        assert e["ok"] or e["error"], m
+        if e["ok"]:
+            assert set(e["errors"]) == {"left", "right", "tof"}, m
+            for cam in ("right", "tof"):
+                assert np.isfinite(e["errors"][cam]["t_err_mm"]) and np.isfinite(e["errors"][cam]["r_err_deg"])
+    assert rrow["methods"]["tofcal_depth"]["ok"], rrow["methods"]["tofcal_depth"].get("error")
+    assert "depth_err_mm" in rrow["methods"]["tofcal_depth"]["errors"]["tof"]
+    assert "depth_err_mm" not in rrow["methods"]["tofcal_nodepth"]["errors"]["tof"]
+    agg = rg["aggregate"]["robot x0.5 5v"]
+    assert agg["methods"]["tofcal_depth"]["cameras"]["right"]["t_err_mm"]["n"] == 1
+    if rrow["methods"]["opencv_multiview"]["ok"]:
+        assert rrow["methods"]["opencv_multiview"]["time_ratio_to_opencv"] == pytest.approx(1.0)
+
 
 def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     from bench.common import jsonable
@@ -101,7 +126,8 @@ def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     md = render(r)
     assert md.startswith("# tofcal benchmark results (quick run)")
     for section in ("## Machine", "## Goals", "## Accuracy against ground truth", "## Efficiency",
-                    "## Detection", "## Time", "## Memory", "## Real image sets"):
+                    "## Detection", "## Time", "## Memory", "## Real image sets", "## N-camera rig (issue 12)",
+                    "### robot x0.5 5v"):
         assert section in md, section
     goals = evaluate(r)
     assert len(goals) >= 20
@@ -113,6 +139,12 @@ def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     # 12 MP was not in the plan: said so, not passed
     g12 = next(g for g in goals if g["goal"].startswith("12 MP checkerboard detection time"))
     assert g12["pass"] is None and g12["measured"] is None
+    # issue 12: the robot goals measured on the plan's robot set, the phone not in the plan
+    rig_goals = [g for g in goals if g["issue"] == "12"]
+    assert len(rig_goals) == 15
+    assert next(g for g in rig_goals if g["goal"] == "robot: right->left (colour pair) translation error")["measured"]
+    phone = next(g for g in rig_goals if g["goal"].startswith("phone:"))
+    assert phone["pass"] is None and "not in this run's plan" in phone["note"]
 
 
 def test_subsets_share_the_rendered_views(tmp_path):
