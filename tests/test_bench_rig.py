@@ -89,3 +89,28 @@ def test_camera_errors_table_values():
     got = camera_errors({"fx_pct": 0, "fy_pct": 0, "cx_px": 0, "cy_px": 0, "depth_err_mm": 0.5},
                         {"depth_model": {"estimated": True}})
     assert got["depth_err_mm"] == 0.5 and "t_err_mm" not in got
+
+
+def test_a_cached_rig_set_is_reused_and_checked_when_the_rendering_code_changed(tmp_path):
+    import cv2
+
+    from bench.rig import _MARKER, ensure_rig_sets, rig_config, rig_set_dir, rig_set_name
+
+    c = rig_config("robot", seed=3, n_views=2, scale=0.3,
+                   synth={"supersample": 1, "tof_supersample": 1, "border_margin_px": 2.0})
+    root = tmp_path / "cache"
+    got = ensure_rig_sets([c], root=root, jobs=1)
+    assert got["rendered"] == {rig_set_name(c): 2}
+    folder = rig_set_dir(c, root=root)
+    assert (folder / "truth.json").is_file() and (folder / "left" / "0001.png").is_file()
+    assert ensure_rig_sets([c], root=root, jobs=1)["rendered"] == {}  # cached
+    (folder / _MARKER).write_text("older-code\n")  # as if tofcal/synth_rigs.py had been edited
+    got = ensure_rig_sets([c], root=root, jobs=1)
+    assert got["rendered"] == {} and got["revalidated"][rig_set_name(c)].startswith("kept")
+    (folder / _MARKER).write_text("older-code\n")
+    img = cv2.imread(str(folder / "ir" / "0000.png"), cv2.IMREAD_UNCHANGED)
+    img[0, 0] ^= 1  # the old code rendered a different pixel
+    cv2.imwrite(str(folder / "ir" / "0000.png"), img)
+    got = ensure_rig_sets([c], root=root, jobs=1)
+    assert got["rendered"] == {rig_set_name(c): 2}
+    assert got["revalidated"][rig_set_name(c)] == "rendered again: ir/0000.png differs"
