@@ -164,16 +164,18 @@ def set_name(cfg) -> str:
 
 
 #: the code a rendered set depends on: a cached set made by other code is rendered again
-_RENDER_SOURCES = ("synth.py", "board.py", "geometry.py", "camera.py", "rig.py")
+_RENDER_SOURCES = ("synth.py", "board.py", "geometry.py", "camera.py", "rig.py", "projection.py", "depth_model.py")
 _MARKER = ".rendered-by"
 
 
-def render_code_hash() -> str:
+def render_code_hash(sources: tuple[str, ...] = _RENDER_SOURCES) -> str:
+    """A hash of the tofcal modules ``sources`` (file names in tofcal/): the code a
+    rendered set depends on."""
     import tofcal
 
     h = hashlib.sha1()
     root = Path(tofcal.__file__).parent
-    for name in _RENDER_SOURCES:
+    for name in sources:
         h.update((root / name).read_bytes())
     return h.hexdigest()[:16]
 

@@ -240,6 +240,11 @@ def rig_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     v = rig_metric(agg, label, "tofcal_depth", "wide", "proj_max_px") if label else None
     rows.append(_row("phone: ultra-wide (fisheye) max projection difference", "12", v, "<= 0.5 px",
                      lambda x: x <= 0.5 and lm.get("wide") == "fisheye", fmt="{:.3f} px", note=note))
+    v5 = rig_metric(agg, label, "tofcal_pinhole", "wide", "proj_max_px") if label else None
+    rows.append(_row("phone: ultra-wide with opencv5 instead (the pinhole model fails)", "12", v5, "> 0.5 px",
+                     lambda x: x > 0.5, fmt="{:.3f} px",
+                     note="same detections, the wide camera solved with opencv5: the measurement that a "
+                          "120-degree lens needs the fisheye model" if label else note))
     return rows
 
 

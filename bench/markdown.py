@@ -405,7 +405,7 @@ def _rig(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
         for cam in g["cameras"]:
             for m, name in RIG_METHODS.items():
                 e = g["methods"].get(m)
-                if not e:
+                if not e or not (e["n_ok"] or e["n_failed"]):  # not run on this set
                     continue
                 if not e["n_ok"]:
                     err = "; ".join(sorted({str(x) for x in e["errors_failed"] if x}))[:200]

@@ -43,6 +43,7 @@ from .common import log, sets_root, summarize
 RIG_METHODS = {
     "tofcal_depth": "tofcal calibrate_rig (depth residuals)",
     "tofcal_nodepth": "tofcal calibrate_rig, use_depth=False",
+    "tofcal_pinhole": "tofcal calibrate_rig, opencv5 for the fisheye cameras",
     "opencv_multiview": "cv2.calibrateMultiview",
     "mrcal": "mrcal.optimize (all cameras)",
 }
@@ -78,19 +79,14 @@ def rig_set_name(cfg) -> str:
     return f"rig-{cfg.rig}-x{cfg.scale:g}-seed{cfg.synth.seed}-{cfg.synth.n_views}v-{key}"
 
 
-#: the code a rendered rig set depends on (common._RENDER_SOURCES plus the rig presets)
-_RIG_RENDER_SOURCES = ("synth.py", "synth_rigs.py", "board.py", "geometry.py", "camera.py", "rig.py")
 _MARKER = ".rendered-by"
 
 
 def rig_render_code_hash() -> str:
-    import tofcal
+    """The code a rendered rig set depends on: common's render sources plus the rig presets."""
+    from .common import _RENDER_SOURCES, render_code_hash
 
-    h = hashlib.sha1()
-    root = Path(tofcal.__file__).parent
-    for name in _RIG_RENDER_SOURCES:
-        h.update((root / name).read_bytes())
-    return h.hexdigest()[:16]
+    return render_code_hash(_RENDER_SOURCES + ("synth_rigs.py",))
 
 
 def _complete(folder: Path) -> bool:
@@ -287,13 +283,16 @@ def rig_results_dict(obs: RigObservations, models: dict[str, Any], poses: dict[s
 
 # --- the methods --------------------------------------------------------------------------------------
 
-def solve_tofcal(folder: Path, detections: Path, *, use_depth: bool) -> dict[str, Any]:
-    """tofcal.calibrate.calibrate_rig on the saved detections (default options otherwise)."""
+def solve_tofcal(folder: Path, detections: Path, *, use_depth: bool,
+                 lens_models: dict[str, str] | None = None) -> dict[str, Any]:
+    """tofcal.calibrate.calibrate_rig on the saved detections (default options otherwise;
+    ``lens_models`` overrides rig.toml's per camera)."""
     from tofcal.calibrate import RigJobOptions, calibrate_rig
 
     t0 = time.perf_counter()
     try:
-        rc = calibrate_rig(folder, options=RigJobOptions(use_depth=use_depth, detections=str(detections)))
+        rc = calibrate_rig(folder, options=RigJobOptions(use_depth=use_depth, detections=str(detections),
+                                                         lens_models=dict(lens_models or {})))
     except Exception as e:  # noqa: BLE001 - a failed method is a benchmark result
         return _fail(e, t0)
     dt = time.perf_counter() - t0
@@ -545,6 +544,10 @@ def evaluate_rig_set(cfg, *, work: Path, jobs: int | None = None) -> dict[str, A
                "tofcal_nodepth": solve_tofcal(folder, det_path, use_depth=False),
                "opencv_multiview": solve_opencv_multiview(obs, board),
                "mrcal": solve_mrcal(obs, board)}
+    fisheye = [c for c, lm in obs.lens_models.items() if lm == "fisheye"]
+    if fisheye:  # the same solve with a pinhole model for the wide lens: what the fisheye model buys
+        results["tofcal_pinhole"] = solve_tofcal(folder, det_path, use_depth=True,
+                                                 lens_models={c: "opencv5" for c in fisheye})
     t_cv = results["opencv_multiview"]["time_s"] if results["opencv_multiview"].get("ok") else None
     for m, r in results.items():
         entry = {k: v for k, v in r.items() if k != "calib"}

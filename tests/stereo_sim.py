@@ -140,3 +140,18 @@ def two_camera_problem(rgb, tof, R_e, t_e, dm, R_v, t_v, rgb_obs, tof_obs, depth
 def rig_weights(w: dict) -> dict:
     """Stereo block weights {rgb, tof, depth} -> the rig problem's {rgb, tof, tof.depth}."""
     return {{"depth": "tof.depth"}.get(k, k): v for k, v in w.items()}
+
+
+def jacobian_error(P, st, data, lay, w, *, h: float = 1e-6) -> float:
+    """Largest |analytic - central-difference| Jacobian entry of the rig problem ``P``
+    (tofcal.solve._rig_problem) at ``st``, relative to each column's largest entry."""
+    _, J = P.evaluate(st, data, lay, w)
+    J = J.toarray()
+    Jn = np.zeros_like(J)
+    for j in range(lay.n):
+        e = np.zeros(lay.n)
+        e[j] = h
+        Jn[:, j] = (P.evaluate(lay.apply(st, e), data, lay, w, jac=False)
+                    - P.evaluate(lay.apply(st, -e), data, lay, w, jac=False)) / (2 * h)
+    scale = np.abs(Jn).max(axis=0) + 1e-9
+    return float(np.max(np.abs(J - Jn) / scale))

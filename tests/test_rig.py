@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rig_sim import make_ideal_rig, phone_rig, robot_rig
-from stereo_sim import make_ideal
+from stereo_sim import jacobian_error, make_ideal
 from tofcal.board import Board
 from tofcal.errors import InputError, SolveError
 from tofcal.geometry import rotation_angle_deg
@@ -60,16 +60,7 @@ def test_jacobian_of_three_cameras_matches_central_differences():
                          ext_free=[False, True, True], dm_free=[np.zeros(0, bool)] * 2 + [np.ones(3, bool)],
                          dm_names=[[], [], list(model.param_names)], n_views=V)
     w = {"main": 2.0, "wide": 2.5, "tof": 3.0, "tof.depth": 0.5}
-    _, J = P.evaluate(st, data, lay, w)
-    J = J.toarray()
-    Jn = np.zeros_like(J)
-    for j in range(lay.n):
-        e = np.zeros(lay.n)
-        e[j] = 1e-6
-        Jn[:, j] = (P.evaluate(lay.apply(st, e), data, lay, w, jac=False)
-                    - P.evaluate(lay.apply(st, -e), data, lay, w, jac=False)) / 2e-6
-    scale = np.abs(Jn).max(axis=0) + 1e-9
-    assert np.max(np.abs(J - Jn) / scale) < 1e-5
+    assert jacobian_error(P, st, data, lay, w) < 1e-5
     assert lay.n == 9 + 8 + 9 + 6 + 6 + 3 + 6 * V  # the reference's extrinsics are not parameters
 
 

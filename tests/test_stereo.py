@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from stereo_sim import make_ideal, rig_weights, two_camera_problem
+from stereo_sim import jacobian_error, make_ideal, rig_weights, two_camera_problem
 from tofcal.board import Board
 from tofcal.errors import SolveError
 from tofcal.geometry import rotation_angle_deg
@@ -63,16 +63,7 @@ def test_jacobian_matches_central_differences(kind, model_name):
         (rng.uniform(50, 250, (M * V, 2)), rng.uniform(800, 1000, M * V), vi), kind, model,
         names=[str(i) for i in range(9)])
     w = rig_weights({"rgb": 2.0, "tof": 3.0, "depth": 0.5})
-    _, J = P.evaluate(st, data, lay, w)
-    J = J.toarray()
-    Jn = np.zeros_like(J)
-    for j in range(lay.n):
-        e = np.zeros(lay.n)
-        e[j] = 1e-6
-        Jn[:, j] = (P.evaluate(lay.apply(st, e), data, lay, w, jac=False)
-                    - P.evaluate(lay.apply(st, -e), data, lay, w, jac=False)) / 2e-6
-    scale = np.abs(Jn).max(axis=0) + 1e-9
-    assert np.max(np.abs(J - Jn) / scale) < 1e-5
+    assert jacobian_error(P, st, data, lay, w) < 1e-5
 
 
 def test_ideal_inputs_meet_the_accuracy_goals(ideal20):

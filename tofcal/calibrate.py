@@ -152,6 +152,53 @@ def parse_weights(text: str | None, keys: Sequence[str]) -> dict[str, float]:
     return out
 
 
+@dataclass
+class JobResult:
+    """What a calibration job returns: the solve (``result``), the results file to write
+    (``results``), the capture set and detections it used, and its messages (``notes``:
+    progress and loading warnings, as sent to ``on_note``; ``warnings``: the solver's)."""
+
+    result: Any
+    results: dict[str, Any]
+    capture_set: CaptureSet
+    detections: Any
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+class _Notes(list):
+    """The messages of a job, kept and passed on to ``on_note`` as they come."""
+
+    def __init__(self, on_note: Callable[[str], None] | None):
+        super().__init__()
+        self._on_note = on_note
+
+    def __call__(self, msg: str) -> None:
+        self.append(msg)
+        if self._on_note is not None:
+            self._on_note(msg)
+
+
+def _check_depth_options(depth_kind: str | None, depth_model: str) -> None:
+    """UsageError (exit 2, before any work) for a depth kind or depth model tofcal does not know."""
+    from .depth_model import get_model
+
+    if depth_kind is not None and depth_kind not in ("z", "radial"):
+        raise UsageError(f"--depth-kind must be z or radial, got {depth_kind!r}")
+    try:
+        get_model(depth_model)
+    except InputError as e:
+        raise UsageError(f"--depth-model: {e}") from None
+
+
+def _depth_kind_note(cs: CaptureSet, depth_kind: str | None, note: Callable[[str], None]) -> None:
+    """Warn that the depth kind is assumed (z) when neither the option nor rig.toml gives it."""
+    if depth_kind is None and not cs.config.depth_kind_given:
+        where = (f"{cs.root / 'rig.toml'}: [depth] kind not set" if (cs.root / "rig.toml").is_file()
+                 else f"{cs.root}: no rig.toml giving the depth kind")
+        note(f"warning: {where}; using z-depth (pass --depth-kind radial if the sensor reports radial distance)")
+
+
 # --- tofcal calibrate rig ---------------------------------------------------------------------
 @dataclass(frozen=True)
 class RigJobOptions:
@@ -180,18 +227,9 @@ class RigJobOptions:
     jobs: int | None = None
 
 
-@dataclass
-class RigCalibration:
-    """The outcome of :func:`calibrate_rig`: the solve, the results file to write (schema
-    v2, kind ``rig``), the capture set and detections it used, and every message (loading
-    problems, notes and the solver's warnings) for the caller to show."""
-
-    result: Any  # tofcal.solve.rig.RigResult
-    results: dict[str, Any]
-    capture_set: CaptureSet
-    detections: Any
-    notes: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
+class RigCalibration(JobResult):
+    """The outcome of :func:`calibrate_rig` (a JobResult): ``result`` is the
+    tofcal.solve.rig.RigResult, ``results`` the schema-v2 file (kind ``rig``)."""
 
 
 def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | str | None = None,
@@ -206,17 +244,11 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     """
     from .detect.stage import DetectionSet
     from .formats.results import provenance
-    from .depth_model import get_model
     from .solve.results_io import rig_results
     from .solve.rig import RigCamera, RigOptions, RigView
     from .solve.rig import calibrate_rig as solve_rig
 
-    notes: list[str] = []
-
-    def note(msg: str) -> None:
-        notes.append(msg)
-        if on_note is not None:
-            on_note(msg)
+    note = notes = _Notes(on_note)
 
     cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
     root = cs.root
@@ -232,12 +264,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
             raise UsageError(f"--lens-model {cam}={lm}: no camera {cam!r} (cameras: {', '.join(names)})")
         if lm not in LENS_MODELS:
             raise UsageError(f"--lens-model {cam}={lm}: unknown lens model; known: {', '.join(LENS_MODELS)}")
-    try:
-        get_model(opt.depth_model)
-    except InputError as e:
-        raise UsageError(f"--depth-model: {e}") from None
-    if opt.depth_kind is not None and opt.depth_kind not in ("z", "radial"):
-        raise UsageError(f"--depth-kind must be z or radial, got {opt.depth_kind!r}")
+    _check_depth_options(opt.depth_kind, opt.depth_model)
     known_views = {v.stem for v in cs.views}
     unknown = [e for e in opt.exclude if e not in known_views]
     if unknown:
@@ -245,10 +272,8 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     tofs = [c for c in cs.rig if c.kind == "tof"]
     depth_kind = opt.depth_kind or cs.config.depth_kind
     use_depth = opt.use_depth and any(c.streams["depth"] in cs.folders for c in tofs)
-    if use_depth and opt.depth_kind is None and not cs.config.depth_kind_given:
-        where = (f"{root / 'rig.toml'}: [depth] kind not set" if (root / "rig.toml").is_file()
-                 else f"{root}: no rig.toml giving the depth kind")
-        note(f"warning: {where}; using z-depth (pass --depth-kind radial if the sensor reports radial distance)")
+    if use_depth:
+        _depth_kind_note(cs, opt.depth_kind, note)
     priors = load_priors(list(opt.priors), cs.config, root, names)
     if opt.fix_intrinsics and not priors:
         raise UsageError("--fix-intrinsics needs intrinsics: pass --prior CAM=FILE or set rig.toml [priors.<camera>]")
@@ -330,7 +355,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     d = rig_results(res, brd, all_views=[v.stem for v in cs.views], provenance=prov)
     d["solve"]["capture_set"] = str(root)
     d["solve"]["excluded_by_user"] = list(opt.exclude)
-    return RigCalibration(res, d, cs, ds, notes, list(res.warnings))
+    return RigCalibration(res, d, cs, ds, list(notes), list(res.warnings))
 
 
 def board_for(spec: str | None, capture_root: Path | None = None) -> Board:
@@ -376,17 +401,9 @@ class PairJobOptions:
     jobs: int | None = None
 
 
-@dataclass
-class PairCalibration:
-    """The outcome of :func:`calibrate_pair`: the solve (tofcal.solve.stereo.StereoResult),
-    the results file to write (kind ``stereo``), the capture set and detections, messages."""
-
-    result: Any
-    results: dict[str, Any]
-    capture_set: CaptureSet
-    detections: Any
-    notes: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
+class PairCalibration(JobResult):
+    """The outcome of :func:`calibrate_pair` (a JobResult): ``result`` is the
+    tofcal.solve.stereo.StereoResult, ``results`` the file of kind ``stereo``."""
 
 
 def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | str | None = None,
@@ -396,33 +413,20 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
     the registered-depth mode (no ir/: depth registered to the colour camera) and pitch
     matching. Messages go to ``on_note`` (warnings start with ``"warning: "``)."""
     from .formats.results import provenance
-    from .depth_model import get_model
     from .solve.stereo import calibrate_stereo, results_dict, stereo_views
 
-    notes: list[str] = []
-
-    def note(msg: str) -> None:
-        notes.append(msg)
-        if on_note is not None:
-            on_note(msg)
+    note = notes = _Notes(on_note)
 
     cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
     root = cs.root
     brd = board if isinstance(board, Board) else board_for(board, root)
     opt = options
     exclude = tuple(opt.exclude)
-    if opt.depth_kind is not None and opt.depth_kind not in ("z", "radial"):
-        raise UsageError(f"--depth-kind must be z or radial, got {opt.depth_kind!r}")
-    try:  # a usage error, like --depth-kind (exit 2), before any work
-        get_model(opt.depth_model)
-    except InputError as e:
-        raise UsageError(f"--depth-model: {e}") from None
+    _check_depth_options(opt.depth_kind, opt.depth_model)
     has_depth = "depth" in cs.folders and opt.use_depth
     kind = opt.depth_kind or cs.config.depth_kind
-    if has_depth and opt.depth_kind is None and not cs.config.depth_kind_given:
-        where = (f"{root / 'rig.toml'}: [depth] kind not set" if (root / "rig.toml").is_file()
-                 else f"{root}: no rig.toml giving the depth kind")
-        note(f"warning: {where}; using z-depth (pass --depth-kind radial if the sensor reports radial distance)")
+    if has_depth:
+        _depth_kind_note(cs, opt.depth_kind, note)
     if "rgb" not in cs.folders:
         raise InputError(f"{root}: no rgb/ folder: stereo calibration needs the colour camera")
     cams = load_priors(list(opt.priors), cs.config, root, ["rgb", "tof"])
@@ -521,7 +525,7 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
         for cam in ("rgb", "tof"):
             d["cameras"][cam]["std"] = dict(std, dist=list(std["dist"]))
         d["solve"]["intrinsics_std_from"] = "single-camera calibration of the RGB corners"
-    return PairCalibration(res, d, cs, ds, notes, list(res.warnings))
+    return PairCalibration(res, d, cs, ds, list(notes), list(res.warnings))
 
 
 def _in(root: Path, e: Exception) -> Exception:
@@ -587,17 +591,9 @@ class CameraJobOptions:
     jobs: int | None = None
 
 
-@dataclass
-class CameraCalibration:
-    """The outcome of :func:`calibrate_camera`: the solve (SingleResult), the results file to
-    write (kind ``single``), the capture set and detections, messages."""
-
-    result: Any
-    results: dict[str, Any]
-    capture_set: CaptureSet
-    detections: Any
-    notes: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
+class CameraCalibration(JobResult):
+    """The outcome of :func:`calibrate_camera` (a JobResult): ``result`` is the
+    tofcal.solve.single.SingleResult, ``results`` the file of kind ``single``."""
 
 
 def calibrate_camera(capture_set: str | os.PathLike | CaptureSet, camera: str = "rgb",
@@ -610,12 +606,7 @@ def calibrate_camera(capture_set: str | os.PathLike | CaptureSet, camera: str = 
     from .solve.results_io import single_results
     from .solve.single import calibrate_single
 
-    notes: list[str] = []
-
-    def note(msg: str) -> None:
-        notes.append(msg)
-        if on_note is not None:
-            on_note(msg)
+    note = notes = _Notes(on_note)
 
     opt = options
     exclude = tuple(opt.exclude)
@@ -674,4 +665,4 @@ def calibrate_camera(capture_set: str | os.PathLike | CaptureSet, camera: str = 
                  "reject_outliers": opt.reject_outliers, "exclude": list(exclude), "detections": opt.detections}
     inputs = [v.path(det_cam) for v in cs.views if v.stem in stems and v.path(det_cam) is not None]
     d = single_results(res, brd, cs.root, dets, options_d, camera_key=camera, inputs=inputs)
-    return CameraCalibration(res, d, cs, ds, notes, list(res.warnings))
+    return CameraCalibration(res, d, cs, ds, list(notes), list(res.warnings))

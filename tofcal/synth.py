@@ -283,6 +283,10 @@ class ViewPlan:
         edge, behind the camera or beyond its field: no detector finds the whole board).
     stratified : draw the board-centre pixel stratified over a 3x3 grid of the anchor's
         image cells (else uniformly over the image).
+    off_axis_deg : (lo, hi) instead: the board centre's line of sight from the anchor at an
+        angle uniform in lo..hi from its optical axis (any azimuth), e.g. the outer field of
+        a wide-angle lens; face_camera : the tilt is then measured from facing the anchor
+        along that line of sight (else from facing along the optical axis).
     Any other camera either sees the whole pattern or clearly misses it; a pose that leaves
     one in between is redrawn, so ``visible`` never hides a nearly complete board.
     """
@@ -292,6 +296,8 @@ class ViewPlan:
     must_miss: tuple[str, ...] = ()
     stratified: bool = True
     role: str = "all"
+    off_axis_deg: tuple[float, float] | None = None
+    face_camera: bool = False
 
 
 @dataclass(frozen=True)
@@ -395,16 +401,26 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
         phi = rng.uniform(0.0, 2 * np.pi)
         roll = rng.uniform(-cfg.max_roll_deg, cfg.max_roll_deg)
         w, h = anchor.model.image_size
-        if plan.stratified:
-            u = (ci + rng.uniform()) / 3 * (w - 1)
-            v = (cj + rng.uniform()) / 3 * (h - 1)
+        if plan.off_axis_deg is not None:
+            th, az = np.radians(rng.uniform(*plan.off_axis_deg)), rng.uniform(0.0, 2 * np.pi)
+            ray = np.array([np.tan(th) * np.cos(az), np.tan(th) * np.sin(az), 1.0])
         else:
-            u = rng.uniform() * (w - 1)
-            v = rng.uniform() * (h - 1)
-        ray = np.append(undistort_pixels(np.array([[u, v]]), anchor.model)[0], 1.0)
+            if plan.stratified:
+                u = (ci + rng.uniform()) / 3 * (w - 1)
+                v = (cj + rng.uniform()) / 3 * (h - 1)
+            else:
+                u = rng.uniform() * (w - 1)
+                v = rng.uniform() * (h - 1)
+            ray = np.append(undistort_pixels(np.array([[u, v]]), anchor.model)[0], 1.0)
         C = d * ray / np.linalg.norm(ray)
         R = (Rotation.from_rotvec(np.radians(tilt) * np.array([np.cos(phi), np.sin(phi), 0.0]))
              * Rotation.from_rotvec([0.0, 0.0, np.radians(roll)])).as_matrix()
+        if plan.face_camera:  # turn the board to face the anchor along the line of sight
+            los = C / np.linalg.norm(C)
+            axis = np.cross([0.0, 0.0, 1.0], los)
+            ang = np.arctan2(np.linalg.norm(axis), los[2])
+            if np.linalg.norm(axis) > 0:
+                R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * ang).as_matrix() @ R
         t = C - R @ centre
         n = R[:, 2]
         incidence = float(np.degrees(np.arccos(np.clip(n @ C / np.linalg.norm(C), -1, 1))))

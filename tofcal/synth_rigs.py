@@ -106,7 +106,13 @@ _SPECIAL_VIEWS: dict[str, list[ViewPlan]] = {
               ViewPlan("left", ("left",), ("right",), stratified=False, role="left_not_right"),
               ViewPlan("right", ("right",), ("left",), stratified=False, role="right_not_left")],
     "phone": [ViewPlan("wide", ("wide",), ("main",), stratified=False, role="wide_not_main"),
-              ViewPlan("tof", ("tof",), ("main",), stratified=False, role="tof_not_main")],
+              ViewPlan("tof", ("tof",), ("main",), stratified=False, role="tof_not_main"),
+              # the ultra-wide's outer field (35-58 deg off axis), where a fisheye lens departs
+              # most from a pinhole: what the fisheye model is there for
+              ViewPlan("wide", ("wide",), ("main",), stratified=False, role="wide_edge", off_axis_deg=(35.0, 58.0),
+                       face_camera=True),
+              ViewPlan("wide", ("wide",), ("main",), stratified=False, role="wide_edge", off_axis_deg=(35.0, 58.0),
+                       face_camera=True)],
 }
 
 
@@ -116,8 +122,9 @@ def plan_views(rig: str, cameras: dict[str, RigCamera], reference: str, n_views:
     Most views are seen whole by every camera (board centre stratified over the reference
     image, as for the pair). Spread among them, ``max(1, n // 7)`` rounds of the rig's
     special views (at most half of the set) leave a camera out on purpose: robot
-    ``colour_not_tof``, ``left_not_right``, ``right_not_left``; phone ``wide_not_main``
-    (board near the edge of the ultra-wide's field) and ``tof_not_main``. View 0 is always
+    ``colour_not_tof``, ``left_not_right``, ``right_not_left``; phone ``wide_not_main``,
+    ``tof_not_main`` and twice ``wide_edge`` (the board 35-58 deg off the ultra-wide's axis,
+    facing it: the outer field where the fisheye model matters). View 0 is always
     seen by every camera, so the set ties every camera to the reference.
     """
     everyone = ViewPlan(reference, tuple(cameras))

@@ -67,6 +67,26 @@ def calibrate_rig_cli(capture_set, *, board, output, reference=None, no_depth=Fa
                       json_out=False) -> dict:
     """Parse, call tofcal.calibrate.calibrate_rig, write calib.json, print the summary."""
     from ..calibrate import RigJobOptions, calibrate_rig, parse_camera_values, parse_weights
+
+    def job(cs, brd, progress):
+        names = [c.name for c in cs.rig]
+        keys = names + [f"{c.name}.depth" for c in cs.rig if c.kind == "tof"]
+        opts = RigJobOptions(reference=reference, use_depth=not no_depth, priors=tuple(prior),
+                             fix_intrinsics=fix_intrinsics,
+                             lens_models=parse_camera_values(lens_model, "--lens-model", names),
+                             depth_kind=depth_kind, depth_model=depth_model, depth_samples=depth_samples,
+                             fix_k3=fix_k3, weights=parse_weights(weights, keys), exclude=tuple(exclude),
+                             detections=str(detections) if detections else None)
+        return calibrate_rig(cs, brd, opts, progress=progress, on_note=_note)
+
+    return _run_job(capture_set, board, output, force, job, lambda d: _print_rig_summary(d, json_out=json_out))
+
+
+def _run_job(capture_set, board, output, force: bool, job, show, check=None) -> dict:
+    """The CLI of a calibration job: refuse a bad output path before any work, load the set
+    and the board, warn about loading problems, run ``job(cs, board, progress)``, warn its
+    solver warnings, write the results file atomically, ``show`` it, say what was written.
+    ``check(cs)``: option checks that need the loaded set, before the board is looked up."""
     from ..capture import load_capture_set
     from ..formats.results import check_output_file, write_results
     from ._common import board_from_option, check_not_inputs, show_progress, warn, wrote
@@ -74,25 +94,19 @@ def calibrate_rig_cli(capture_set, *, board, output, reference=None, no_depth=Fa
     capture_set, output = Path(capture_set), Path(output)
     check_output_file(output, force=force)
     cs = load_capture_set(capture_set)
+    if check is not None:
+        check(cs)
     brd = board_from_option(board, capture_set)
     check_not_inputs([output], cs)
     for p in cs.problems:
         warn(p)
-    names = [c.name for c in cs.rig]
-    keys = names + [f"{c.name}.depth" for c in cs.rig if c.kind == "tof"]
-    opts = RigJobOptions(reference=reference, use_depth=not no_depth, priors=tuple(prior),
-                         fix_intrinsics=fix_intrinsics, lens_models=parse_camera_values(lens_model, "--lens-model", names),
-                         depth_kind=depth_kind, depth_model=depth_model, depth_samples=depth_samples, fix_k3=fix_k3,
-                         weights=parse_weights(weights, keys), exclude=tuple(exclude),
-                         detections=str(detections) if detections else None)
-
-    job = calibrate_rig(cs, brd, opts, progress=show_progress(), on_note=_note)
-    for m in job.warnings:
+    result = job(cs, brd, show_progress())
+    for m in result.warnings:
         warn(m)
-    write_results(output, job.results, force=True)
-    _print_rig_summary(job.results, json_out=json_out)
+    write_results(output, result.results, force=True)
+    show(result.results)
     wrote(output)
-    return job.results
+    return result.results
 
 
 def _print_rig_summary(d: dict, *, json_out: bool) -> None:
@@ -209,30 +223,16 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
                          json_out=False) -> dict:
     """Parse, call tofcal.calibrate.calibrate_pair, write calib.json, print the summary."""
     from ..calibrate import PairJobOptions, calibrate_pair, parse_weights
-    from ..capture import load_capture_set
-    from ..formats.results import check_output_file, write_results
-    from ._common import board_from_option, check_not_inputs, show_progress, warn, wrote
 
-    capture_set, output = Path(capture_set), Path(output)
-    check_output_file(output, force=force)
-    w = parse_weights(weights, ("rgb", "tof", "depth"))
-    cs = load_capture_set(capture_set)
-    brd = board_from_option(board, capture_set)
-    check_not_inputs([output], cs)
-    for p in cs.problems:
-        warn(p)
+    w = parse_weights(weights, ("rgb", "tof", "depth"))  # a usage error before any work
     opts = PairJobOptions(use_depth=not no_depth, priors=tuple(str(p) for p in prior or ()),
                           fix_intrinsics=fix_intrinsics, weights=w, depth_kind=depth_kind,
                           depth_samples=depth_samples, depth_model=depth_model, fix_k3=fix_k3,
                           pitch_match=pitch_match, exclude=tuple(exclude),
                           detections=str(detections) if detections else None)
-    job = calibrate_pair(cs, brd, opts, progress=show_progress(), on_note=_note)
-    for m in job.warnings:
-        warn(m)
-    write_results(output, job.results, force=True)
-    _print_stereo_summary(job.results, json_out=json_out)
-    wrote(output)
-    return job.results
+    return _run_job(capture_set, board, output, force,
+                    lambda cs, brd, progress: calibrate_pair(cs, brd, opts, progress=progress, on_note=_note),
+                    lambda d: _print_stereo_summary(d, json_out=json_out))
 
 
 def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
@@ -333,46 +333,37 @@ def calibrate_single_cli(capture_set, *, camera="rgb", board=None, output, lens_
     """Parse, call tofcal.calibrate.calibrate_camera, write calib.json, print the tables."""
     from ..calibrate import CameraJobOptions, calibrate_camera
     from ..camera import LENS_MODELS
-    from ..capture import load_capture_set
     from ..errors import InputError, UsageError
-    from ..formats.results import check_output_file, write_results
-    from ._common import board_from_option, check_not_inputs, show_progress, warn, wrote
 
-    capture_set, output = Path(capture_set), Path(output)
     if lens_model not in LENS_MODELS:
         raise UsageError(f"--lens-model must be one of {', '.join(LENS_MODELS)}, got {lens_model!r}")
     if robust not in (None, "huber", "soft_l1"):
         raise UsageError(f"--robust must be huber or soft_l1, got {robust!r}")
-    check_output_file(output, force=force)
-    cs = load_capture_set(capture_set)
-    names = [c.name for c in cs.rig] if cs.named else ["rgb", "tof"]
-    if camera not in names:
-        raise UsageError(f"--camera must be {' or '.join(names)}, got {camera!r}")
-    spec = next((c for c in cs.rig if c.name == camera), None)
-    det_cam = spec.image_stream if spec is not None else ("ir" if camera == "tof" else "rgb")
-    if det_cam not in cs.folders:
-        raise InputError(f"{capture_set}: no {det_cam}/ folder: nothing to calibrate for --camera {camera}")
-    brd = board_from_option(board, capture_set)
-    check_not_inputs([output], cs)
-    for p in cs.problems:
-        warn(p)
+
+    def check(cs):
+        names = [c.name for c in cs.rig] if cs.named else ["rgb", "tof"]
+        if camera not in names:
+            raise UsageError(f"--camera must be {' or '.join(names)}, got {camera!r}")
+        spec = next((c for c in cs.rig if c.name == camera), None)
+        det_cam = spec.image_stream if spec is not None else ("ir" if camera == "tof" else "rgb")
+        if det_cam not in cs.folders:
+            raise InputError(f"{capture_set}: no {det_cam}/ folder: nothing to calibrate for --camera {camera}")
+
+    def show(d):
+        if json_out:
+            from ..formats.results import dumps
+            from ._common import out
+
+            out.print(dumps(d["cameras"][camera]), markup=False, end="")
+        else:
+            _print_single_summary(d, camera)
+
     opts = CameraJobOptions(lens_model=lens_model, fix_k3=fix_k3, fix_tangential=fix_tangential,
                             fix_aspect=fix_aspect, robust=robust, reject_outliers=reject_outliers,
                             exclude=tuple(exclude), detections=str(detections) if detections else None)
-    job = calibrate_camera(cs, camera, brd, opts, progress=show_progress(), on_note=_note)
-    for m in job.warnings:
-        warn(m)
-    d = job.results
-    write_results(output, d, force=force)
-    if json_out:
-        from ..formats.results import dumps
-        from ._common import out
-
-        out.print(dumps(d["cameras"][camera]), markup=False, end="")
-    else:
-        _print_single_summary(d, camera)
-    wrote(output)
-    return d
+    return _run_job(capture_set, board, output, force,
+                    lambda cs, brd, progress: calibrate_camera(cs, camera, brd, opts, progress=progress, on_note=_note),
+                    show, check)
 
 
 def _print_single_summary(d: dict, camera: str) -> None:
