@@ -633,7 +633,15 @@ def render_color(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.nd
             wall_cov[r0:r1, cols] = 1.0 - hit.mean(axis=0)
     gain = cfg.rgb_white_dn / _RGB_ALBEDO["white"]
     img = (gain * shade_board * board_rad)[:, :, None] + (gain * shade_wall * wall_cov)[:, :, None] * _WALL_BGR
-    img *= _vignette(camera.image_size, cfg.rgb_vignetting)[:, :, None]
+    return color_image_formation(img, camera, cfg, rng)
+
+
+def color_image_formation(img: np.ndarray, camera: CameraModel, cfg: SynthConfig,
+                          rng: np.random.Generator | None) -> np.ndarray:
+    """(h, w, 3) uint8 from the box-filtered radiance ``img`` (h, w, 3) in DN: vignetting,
+    blur, shot and read noise (rng None: none), quantization. Shared by the board and the
+    scene renderers (tofcal.synth_scene)."""
+    img = img * _vignette(camera.image_size, cfg.rgb_vignetting)[:, :, None]
     img = _blur(img, cfg.rgb_blur_px)
     if rng is not None:
         sigma = np.sqrt(cfg.rgb_shot_gain * np.clip(img, 0, None) + cfg.rgb_read_noise_dn ** 2)
@@ -704,6 +712,19 @@ def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: 
         d = s if cfg.depth_kind == "z" else s * norm
         amp[r0:r1] = a.mean(axis=0)
         amp_depth[r0:r1] = (a * d).mean(axis=0)
+    return tof_image_formation(amp, amp_depth, camera, cfg, rng, hot, depth_model=depth_model)
+
+
+def tof_image_formation(amp: np.ndarray, amp_depth: np.ndarray, camera: CameraModel, cfg: SynthConfig,
+                        rng: np.random.Generator | None,
+                        hot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *,
+                        depth_model: DepthModel) -> tuple[np.ndarray, np.ndarray]:
+    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) from the box-filtered
+    amplitude ``amp`` and amplitude-weighted depth ``amp_depth`` (h, w) of the sub-samples
+    (their ratio is the mixed-pixel depth): vignetting, blur, the sensor's depth error
+    (``depth_model.measured_from_true``), noise sigma = depth_noise_k / sqrt(A), invalid
+    pixels (amplitude below depth_min_amplitude, dropout), hot pixels, quantization.
+    Shared by the board and the scene renderers (tofcal.synth_scene)."""
     vig = _vignette(camera.image_size, cfg.tof_vignetting)
     amp, amp_depth = _blur(amp * vig, cfg.tof_blur_px), _blur(amp_depth * vig, cfg.tof_blur_px)
     depth_true = amp_depth / amp

@@ -222,18 +222,45 @@ def _folders(cameras: dict[str, RigCamera]) -> dict[str, tuple[str, ...]]:
     return out
 
 
-def rig_toml(cfg: RigSynthConfig, cameras: dict[str, RigCamera]) -> str:
+def rig_toml(cfg: RigSynthConfig, cameras: dict[str, RigCamera], *, scene: bool = False) -> str:
     """rig.toml of an N-camera set: board, [depth], one [cameras.<name>] table per camera
-    (rig order) with its kind and lens model, and the folders of a second ToF camera."""
+    (rig order) with its kind and lens model, and the folders of a second ToF camera.
+    ``scene``: a scene set (tofcal.synth_scene), which has no board."""
     folders = _folders(cameras)
-    lines = [f"# Capture set rendered by `tofcal synth --rig {cfg.rig}`; ground truth in truth.json.",
-             f'board = "{cfg.synth.board_obj.spec}"', "", "[depth]", "unit_mm = 1.0",
-             f'kind = "{cfg.synth.depth_kind}"']
+    if scene:
+        lines = [f"# Scene set rendered by `tofcal synth --scene --rig {cfg.rig}`; ground truth in truth.json "
+                 "and truth/.", "", "[depth]", "unit_mm = 1.0", f'kind = "{cfg.synth.depth_kind}"']
+    else:
+        lines = [f"# Capture set rendered by `tofcal synth --rig {cfg.rig}`; ground truth in truth.json.",
+                 f'board = "{cfg.synth.board_obj.spec}"', "", "[depth]", "unit_mm = 1.0",
+                 f'kind = "{cfg.synth.depth_kind}"']
     for name, cam in cameras.items():
         lines += ["", f"[cameras.{name}]", f'kind = "{cam.kind}"', f'lens_model = "{cam.model.lens_model}"']
         if cam.kind == "tof" and folders[name] != ("ir", "depth"):
             lines += [f'ir = "{folders[name][0]}"', f'depth = "{folders[name][1]}"']
     return "\n".join(lines) + "\n"
+
+
+def truth_cameras(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference: str) -> dict[str, Any]:
+    """The truth file's ``cameras`` block: per camera kind, image_size, lens_model, K, dist,
+    extrinsics {to, R, t_mm, rvec} (X_<reference> = R X_<name> + t) and for ToF cameras the
+    true depth_model {kind, scale, offset_mm, valid_range_mm} and depth_kind."""
+    from .geometry import rvec_from_R
+    from .synth import distance_range_mm
+
+    scfg = cfg.synth
+    near, far = distance_range_mm(scfg)
+    depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
+    cams: dict[str, Any] = {}
+    for name, cam in cameras.items():
+        c = {"kind": cam.kind, **cam.model.to_dict(),
+             "extrinsics": {"to": reference, "R": cam.R_ref_cam.tolist(), "t_mm": cam.t_ref_cam_mm.tolist(),
+                            "rvec": rvec_from_R(cam.R_ref_cam).tolist()}}
+        if cam.kind == "tof":
+            c["depth_model"] = {**depth_model.to_dict(), "valid_range_mm": [near, far]}
+            c["depth_kind"] = scfg.depth_kind
+        cams[name] = c
+    return cams
 
 
 def rig_truth_dict(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference: str,
@@ -249,22 +276,13 @@ def rig_truth_dict(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference
     roll_deg, incidence_deg, all from the anchor camera).
     """
     from .formats.results import SCHEMA
-    from .geometry import project_points, rvec_from_R, transform
+    from .geometry import project_points, transform
     from .synth import distance_range_mm, wall_distance_mm
 
     scfg = cfg.synth
     board = scfg.board_obj
     near, far = distance_range_mm(scfg)
-    depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
-    cams: dict[str, Any] = {}
-    for name, cam in cameras.items():
-        c = {"kind": cam.kind, **cam.model.to_dict(),
-             "extrinsics": {"to": reference, "R": cam.R_ref_cam.tolist(), "t_mm": cam.t_ref_cam_mm.tolist(),
-                            "rvec": rvec_from_R(cam.R_ref_cam).tolist()}}
-        if cam.kind == "tof":
-            c["depth_model"] = {**depth_model.to_dict(), "valid_range_mm": [near, far]}
-            c["depth_kind"] = scfg.depth_kind
-        cams[name] = c
+    cams = truth_cameras(cfg, cameras, reference)
     obj = board.object_points()
     views = []
     for i, p in enumerate(poses):

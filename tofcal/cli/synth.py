@@ -49,6 +49,10 @@ def register(app: typer.Typer) -> None:
         no_noise: bool = typer.Option(False, "--no-noise", help="Render without random noise, hot pixels or dropouts."),
         depth_kind: str = typer.Option("z", "--depth-kind", help="ToF depth: z (along the optical axis) or radial."),
         force: bool = typer.Option(False, "--force", help="Replace an earlier synthetic set in OUT (one with its truth.json; any other non-empty folder is refused)."),
+        scene: bool = typer.Option(False, "--scene", help="Render scenes instead of boards: a wall, planes, a box "
+                                   "and spheres (depth edges, occlusions, textured and untextured surfaces, a "
+                                   "patch too dark for the ToF), with the true z-depth of every camera in "
+                                   "truth/<camera>/<stem>.npy (docs/synth.md, Scenes)."),
     ) -> None:
         import time
 
@@ -73,14 +77,31 @@ def register(app: typer.Typer) -> None:
         check_out_dir(out_dir, force=force)
         cameras, reference = cfg.cameras()
         what = ", ".join(f"{n} {c.model.width}x{c.model.height}" for n, c in cameras.items())
-        info(f"synth: {rig} rig, {scfg.n_views} views of {scfg.board_obj.spec}, {what}, seed {scfg.seed}"
+        subject = "scenes" if scene else f"of {scfg.board_obj.spec}"
+        info(f"synth: {rig} rig, {scfg.n_views} views {subject}, {what}, seed {scfg.seed}"
              f"{'' if scfg.noise else ', no noise'}")
         t0, c0 = time.perf_counter(), time.process_time()
         with progress() as bar:
             task = bar.add_task("rendering", total=scfg.n_views)
-            truth = synthesize_rig(cfg, out_dir, force=force,
-                                   on_view=lambda done, total: bar.update(task, completed=done))
+            if scene:
+                from ..synth_scene import synthesize_scene
+
+                truth = synthesize_scene(cfg, out_dir, force=force,
+                                         on_view=lambda done, total: bar.update(task, completed=done))
+            else:
+                truth = synthesize_rig(cfg, out_dir, force=force,
+                                       on_view=lambda done, total: bar.update(task, completed=done))
         wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        if scene:
+            dm = next(c["depth_model"] for c in truth["cameras"].values() if c["kind"] == "tof")
+            out.print(f"{len(truth['views'])} scene views rendered in {wall_s:.1f} s ({cpu_s:.1f} s CPU); wall at "
+                      f"{truth['synth']['resolved']['wall_distance_mm']:.0f} mm; true depth model z = "
+                      f"{dm['scale']:g} * z_measured {dm['offset_mm']:+g} mm")
+            for sub in dict.fromkeys(f.split("/")[0] for f in truth["files"]):
+                wrote(out_dir / sub)
+            wrote(out_dir / "rig.toml")
+            wrote(out_dir / "truth.json")
+            return
         near, far = truth["synth"]["resolved"]["distance_mm"]
         if rig == "pair":
             dm, folders = truth["depth_model"], ("rgb", "ir", "depth")
