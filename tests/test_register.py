@@ -70,7 +70,7 @@ def test_register_against_truth(scene, stem):
     wrong = np.mean(np.abs(err[ok]) > WRONG_MM)
     assert wrong < 0.005
     coverage = ok[both].mean()
-    assert coverage > 0.7, coverage  # measured 0.77-0.78: the rest is the edge bands and invalid ToF pixels
+    assert coverage > 0.8, coverage  # measured 0.86-0.88: the rest is the edge bands and invalid ToF pixels
     # no cracks: where a 3x3 block of ToF pixels is valid and not an edge, every colour pixel
     # its centre footprint covers has a value
     d = read_depth(out / f"depth/{stem}.png")
@@ -155,3 +155,123 @@ def test_bad_inputs_name_the_problem(scene):
         Registration.from_calib(calib, tof="right")
     with pytest.raises(InputError, match="edge threshold"):
         RegisterOptions(edge_threshold=0)
+
+
+def _cv2_register(reg, measured):
+    """cv2.registerDepth on the same inputs, as CALIBRATION-NOTES.md says it needs them: the
+    depth corrected by the model, undistorted first (it ignores the depth camera's distortion;
+    nearest neighbour, depth is not interpolated), uint16 mm, Rt in metres, with its dilation."""
+    import cv2
+
+    fn = getattr(cv2, "registerDepth", None) or cv2.rgbd.registerDepth
+    tm, cm = reg.tof_model, reg.camera_model
+    corrected = np.where(np.isfinite(measured), reg.depth_model.apply(np.nan_to_num(measured)), 0)
+    mx, my = cv2.initUndistortRectifyMap(tm.K, tm.dist_array, None, tm.K, tm.image_size, cv2.CV_32FC1)
+    und = cv2.remap(np.rint(corrected).astype(np.uint16), mx, my, cv2.INTER_NEAREST)
+    Rt = np.eye(4)
+    Rt[:3, :3], Rt[:3, 3] = reg.R_cam_tof, reg.t_cam_tof_mm / 1000.0
+    out = fn(tm.K, cm.K, cm.dist_array, Rt, und, cm.image_size, depthDilation=True)
+    out = out.astype(float)
+    out[out <= 0] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("stem", ["0000"])
+def test_cross_check_with_cv2_register_depth(scene, stem):
+    """Where both give a value they agree (median |difference| within the ToF noise), and
+    tofcal covers more of the pixels both cameras see with a smaller wrong-surface share."""
+    import time
+
+    out, calib, reg = scene
+    d = read_depth(out / f"depth/{stem}.png")
+    t0 = time.perf_counter()
+    ours = register_depth(reg, d)
+    t_ours = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    theirs = _cv2_register(reg, d)
+    t_cv2 = time.perf_counter() - t0
+    both, z_true = _seen_by_both(out, calib, reg, stem)
+    a, b = np.isfinite(ours.depth_mm), np.isfinite(theirs)
+    sigma = _noise_sigma(out, reg, ours, stem)
+    assert (a & b).sum() > 0.02 * a.size
+    assert np.median(np.abs(ours.depth_mm - theirs)[a & b]) < np.median(sigma)
+    cov_ours, cov_cv2 = a[both].mean(), b[both].mean()
+    wrong_ours = np.mean(np.abs(ours.depth_mm - z_true)[a] > WRONG_MM)
+    wrong_cv2 = np.mean(np.abs(theirs - z_true)[b] > WRONG_MM)
+    print(f"coverage {cov_ours:.3f} vs cv2 {cov_cv2:.3f}; wrong surface {wrong_ours:.4f} vs {wrong_cv2:.4f}; "
+          f"{1000 * t_ours:.0f} ms vs {1000 * t_cv2:.1f} ms")
+    assert cov_ours > cov_cv2 and wrong_ours <= wrong_cv2
+
+
+def test_color_on_tof_is_occlusion_checked(scene):
+    """The colour camera's image sampled onto the ToF grid: a ToF point is marked visible
+    exactly when the colour camera's truth sees that point (>= 97 % agreement, the rest at
+    depth edges), and its colour is the image's at its projection."""
+    out, calib, reg = scene
+    stem = "0000"
+    r = register_depth(reg, read_depth(out / f"depth/{stem}.png"))
+    img = read_image(out / f"left/{stem}.png")
+    col, visible = sample_color_on_tof(r, img, reg.camera_model)
+    assert col.shape == (*r.edge.shape, 3) and np.isnan(col[~visible]).all()
+    # truth: the point's depth in the colour camera against the colour camera's true depth there
+    z_c = np.load(out / f"truth/left/{stem}.npy").astype(float)
+    uv = reg.camera_model.project(r.points_mm)
+    h, w = z_c.shape
+    iu, iv = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+    truly = np.zeros(len(uv), bool)
+    truly[inside] = r.points_mm[inside, 2] < z_c[iv[inside], iu[inside]] * 1.02
+    got = visible.ravel()[r.point_index]
+    clean = ~r.edge.ravel()[r.point_index]
+    assert (~truly).sum() > 50  # the scene hides some ToF points from the colour camera
+    assert np.mean(got[clean] == truly[clean]) > 0.97
+    k = np.nonzero(got & clean)[0][:50]
+    assert np.allclose(col.reshape(-1, 3)[r.point_index[k]], img[iv[k], iu[k]], atol=40)
+
+
+def test_cli_register(scene, run_cli, tmp_path):
+    import cv2
+
+    out, calib, reg = scene
+    code, so, se = run_cli("register", out / "truth.json", out, "-o", tmp_path / "r", "--cloud",
+                           "--debug-images")
+    assert code == 0, se
+    assert "2 views of tof registered into left" in so
+    png = cv2.imread(str(tmp_path / "r/left/0000.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and png.shape == (480, 640)
+    direct = register_depth(reg, read_depth(out / "depth/0000.png")).depth_mm
+    assert np.array_equal(png, np.where(np.isfinite(direct), np.rint(np.nan_to_num(direct)), 0).astype(np.uint16))
+    ply = (tmp_path / "r/0000.ply").read_bytes()
+    n = int(ply.split(b"element vertex ")[1].split(b"\n")[0])
+    assert len(ply) - ply.index(b"end_header\n") - 11 == n * 16
+    assert (tmp_path / "r/debug/0000.png").is_file() and (tmp_path / "r/register.json").is_file()
+    # --jobs 2 gives the same bytes
+    code, _, se = run_cli("register", out / "truth.json", out, "-o", tmp_path / "r2", "--jobs", "2", "--to", "left")
+    assert code == 0, se
+    assert (tmp_path / "r2/left/0001.png").read_bytes() == (tmp_path / "r/left/0001.png").read_bytes()
+    # into the right camera
+    code, so, se = run_cli("register", out / "truth.json", out, "-o", tmp_path / "r3", "--to", "right")
+    assert code == 0 and (tmp_path / "r3/right/0000.png").is_file(), se
+
+
+def test_cli_register_errors(scene, run_cli, tmp_path):
+    import shutil
+
+    out, calib, reg = scene
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    code, _, se = run_cli("register", bad, out, "-o", tmp_path / "o1")
+    assert code == 1 and se.count("\n") == 1 and "bad.json" in se
+    code, _, se = run_cli("register", out / "truth.json", out, "-o", tmp_path / "o2", "--to", "nosuch")
+    assert code == 1 and se.count("\n") == 1 and "truth.json: no camera 'nosuch'" in se
+    # a depth map of the wrong size
+    s2 = tmp_path / "set"
+    shutil.copytree(out, s2)
+    import cv2
+
+    cv2.imwrite(str(s2 / "depth/0001.png"), np.full((10, 12), 1000, np.uint16))
+    code, _, se = run_cli("register", s2 / "truth.json", s2, "-o", tmp_path / "o3")
+    assert code == 1 and se.count("\n") == 1
+    assert "depth/0001.png: depth map is 12x10 px; the calibration's ToF camera 'tof' is 88x72" in se
+    code, _, se = run_cli("register", out / "truth.json", out, "-o", tmp_path / "o4", "--jobs", "0")
+    assert code == 2

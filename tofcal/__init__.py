@@ -33,12 +33,18 @@ _EXPORTS = {
     "Board": "tofcal.board", "CameraModel": "tofcal.camera", "Rig": "tofcal.rig", "DepthModel": "tofcal.depth_model",
     "CaptureSet": "tofcal.capture", "CameraSpec": "tofcal.capture", "load_capture_set": "tofcal.capture",
     "detect_set": "tofcal.detect.stage", "DetectionSet": "tofcal.detect.stage",
+    # what uses a calibration: ToF depth registered into a camera
+    "register_depth": "tofcal.depth.register", "register_set": "tofcal.depth.register",
+    "RegisterOptions": "tofcal.depth.register", "RegisterJobOptions": "tofcal.depth.register",
+    "RegisteredDepth": "tofcal.depth.register", "Registration": "tofcal.depth.register",
+    "sample_color_on_tof": "tofcal.depth.register",
     # files
     "read_results": "tofcal.formats.results", "write_results": "tofcal.formats.results",
     "rig_view": "tofcal.formats.results", "load_any": "tofcal.formats", "export": "tofcal.formats",
     # ground truth
     "synthesize": "tofcal.synth", "SynthConfig": "tofcal.synth", "synthesize_rig": "tofcal.synth_rigs",
-    "RigSynthConfig": "tofcal.synth_rigs", "compare_rig_to_truth": "tofcal.report.truth_rig",
+    "RigSynthConfig": "tofcal.synth_rigs", "synthesize_scene": "tofcal.synth_scene",
+    "compare_rig_to_truth": "tofcal.report.truth_rig",
     # errors
     "TofcalError": "tofcal.errors", "InputError": "tofcal.errors", "SolveError": "tofcal.errors",
     "UsageError": "tofcal.errors",

@@ -41,9 +41,9 @@ def _global(
 
 
 def _register() -> None:
-    from . import calibrate, capture_check, demo, detect, enhance, export, pattern, report, synth
+    from . import calibrate, capture_check, demo, detect, enhance, export, pattern, register, report, synth
 
-    for mod in (capture_check, detect, enhance, report, export, pattern, synth, demo):
+    for mod in (capture_check, detect, enhance, report, export, pattern, synth, register, demo):
         mod.register(app)
     calibrate.register(app)
 

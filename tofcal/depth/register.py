@@ -394,6 +394,7 @@ class RegisteredView:
     its numbers (coverage, pixels, mixed pixels, points visible)."""
 
     stem: str
+    camera: str
     depth_png: bytes
     ply: bytes | None
     overlay_png: bytes | None
@@ -413,12 +414,14 @@ class RegisterJob:
 
 def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
                  options: RegisterJobOptions = RegisterJobOptions(), *,
-                 on_view: Callable[[RegisteredView], None] | None = None) -> RegisterJob:
+                 on_view: Callable[[RegisteredView], None] | None = None,
+                 source: str | None = None) -> RegisterJob:
     """Register every view of ``capture_set`` with a ToF depth map into camera ``options.to``.
 
     calib : a results dict or the path of a results file (a calibration, or a synthetic set's
     truth.json); capture_set : a folder or a CaptureSet whose camera names are the calibration's.
     ``on_view(RegisteredView)`` gets each view, in stem order (the CLI writes the files there).
+    source : the calibration's name in errors (default: its path, or "calibration").
     InputError for a calibration without the cameras, a set without the ToF camera's depth, a
     depth map or image whose size is not the calibration's (each names the file).
     """
@@ -427,7 +430,7 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
     from ..capture import CaptureSet, load_capture_set, read_depth, read_image
     from ..formats.results import read_results
 
-    source = "calibration"
+    source = source or "calibration"
     if not isinstance(calib, dict):
         source = str(calib)
         calib = read_results(calib)
@@ -480,7 +483,7 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
         if options.debug_images and img is not None:
             ok, buf = cv2.imencode(".png", edge_overlay(img, r, options=opts))
             overlay = buf.tobytes() if ok else None
-        return RegisteredView(view.stem, depth_png(r.depth_mm), ply, overlay, stats)
+        return RegisteredView(view.stem, reg.camera, depth_png(r.depth_mm), ply, overlay, stats)
 
     jobs = max(1, int(options.jobs))
     if jobs == 1:
