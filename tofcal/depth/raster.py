@@ -60,32 +60,40 @@ def rasterize_quads(corners_px: np.ndarray, corners_z: np.ndarray, size: tuple[i
 
 
 def _chunk(ids, P, Z, x0, y0, nx, counts, w, zbuf, winner) -> None:
+    """One pass over the candidate pixels of quads ``ids``. Per quad and triangle the
+    barycentric coordinates are affine in the pixel position (set up once per quad), and the
+    per-quad values are spread over the quad's candidates with ``np.repeat`` (no gathers)."""
     total = int(counts.sum())
-    q = np.repeat(np.arange(len(ids)), counts)
     first = np.cumsum(counts) - counts
-    k = np.arange(total) - first[q]
-    px = (x0[q] + k % nx[q]).astype(float)
-    py = (y0[q] + k // nx[q]).astype(float)
-    quad = ids[q]
-    best_z = np.full(total, np.inf)
+    k = np.arange(total) - np.repeat(first, counts)
+    nxr = np.repeat(nx, counts)
+    ky = k // nxr
+    px = (np.repeat(x0, counts) + (k - ky * nxr)).astype(float)
+    py = (np.repeat(y0, counts) + ky).astype(float)
+    Pq, iZ = P[ids], 1.0 / Z[ids]
+    best_iz = np.full(total, -np.inf)
     for tri in ((0, 1, 2), (0, 2, 3)):
-        a, b, c = (P[quad, i] for i in tri)
-        za, zb, zc = (Z[quad, i] for i in tri)
-        e1x, e1y = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-        e2x, e2y = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
-        den = e1x * e2y - e1y * e2x
-        dx, dy = px - a[:, 0], py - a[:, 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            wb = (dx * e2y - dy * e2x) / den
-            wc = (e1x * dy - e1y * dx) / den
+        a, b, c = (Pq[:, i] for i in tri)
+        e1, e2 = b - a, c - a
+        den = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        good = den != 0
+        inv = np.where(good, 1.0 / np.where(good, den, 1.0), 0.0)
+        # wb = A dx + B dy, wc = C dx + D dy with (dx, dy) = p - a
+        coef = [e2[:, 1] * inv, -e2[:, 0] * inv, -e1[:, 1] * inv, e1[:, 0] * inv]
+        A, B, C, D = (np.repeat(v, counts) for v in coef)
+        dx = px - np.repeat(a[:, 0], counts)
+        dy = py - np.repeat(a[:, 1], counts)
+        wb = A * dx + B * dy
+        wc = C * dx + D * dy
         wa = 1.0 - wb - wc
-        inside = (den != 0) & (wa >= -_EPS) & (wb >= -_EPS) & (wc >= -_EPS)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = 1.0 / (wa / za + wb / zb + wc / zc)
-        best_z = np.where(inside & (z < best_z), z, best_z)
-    hit = np.isfinite(best_z)
+        inside = np.repeat(good, counts) & (wa >= -_EPS) & (wb >= -_EPS) & (wc >= -_EPS)
+        iza, izb, izc = (np.repeat(iZ[:, i], counts) for i in tri)
+        iz = iza + wb * (izb - iza) + wc * (izc - iza)
+        best_iz = np.where(inside & (iz > best_iz), iz, best_iz)
+    hit = best_iz > 0  # 1 / z of the nearest triangle covering the candidate
     pix = (py[hit] * w + px[hit]).astype(np.int64)
-    z, quad = best_z[hit], quad[hit]
+    z = 1.0 / best_iz[hit]
+    quad = np.repeat(ids, counts)[hit]
     order = np.lexsort((z, pix))
     pix, z, quad = pix[order], z[order], quad[order]
     lead = np.ones(len(pix), bool)
