@@ -18,11 +18,19 @@ from ..detect import Detection
 # Guessed focal length when no prior is given: a 70 degree horizontal field of view,
 # f = width / (2 tan(35 deg)) (about 0.71 * width). Distances scale with this guess.
 GUESS_HFOV_DEG = 70.0
+# A camera declared fisheye (rig.toml lens_model) is guessed as an equidistant fisheye
+# (r = f theta, every k = 0) 120 degrees wide: f = width / (2 * 60 deg in radians).
+GUESS_FISHEYE_HFOV_DEG = 120.0
 
 
-def guessed_camera(image_size: tuple[int, int]) -> CameraModel:
-    """Rough pinhole intrinsics: f = width / (2 tan(35 deg)), principal point at the centre."""
+def guessed_camera(image_size: tuple[int, int], *, lens_model: str = "opencv5") -> CameraModel:
+    """Rough intrinsics, principal point at the centre: a pinhole with f = width / (2 tan(35
+    deg)), or for ``lens_model="fisheye"`` an equidistant fisheye with f = width / (2 * 60 deg
+    in radians). Other lens models are guessed as the pinhole (no distortion)."""
     w, h = int(image_size[0]), int(image_size[1])
+    if lens_model == "fisheye":
+        f = w / (2.0 * math.radians(GUESS_FISHEYE_HFOV_DEG / 2.0))
+        return CameraModel((w, h), f, f, (w - 1) / 2.0, (h - 1) / 2.0, (0.0,) * 4, lens_model="fisheye")
     f = w / (2.0 * math.tan(math.radians(GUESS_HFOV_DEG / 2.0)))
     return CameraModel((w, h), f, f, (w - 1) / 2.0, (h - 1) / 2.0)
 
@@ -325,6 +333,11 @@ def depth_on_board(depth_mm: np.ndarray, region: np.ndarray, camera: CameraModel
 def board_pose(det: Detection, board: Board, camera: CameraModel) -> dict[str, Any] | None:
     """Board pose from cv2.solvePnP with the given (rough) intrinsics.
 
+    OpenCV lens models: PnP on the pixels with K and the distortion. ``fisheye``: the pixels
+    are undistorted with the lens model first (:func:`tofcal.geometry.undistort_pixels`) and
+    PnP runs on the normalized coordinates with K = I and no distortion (points beyond the
+    model's 90 degrees are left out).
+
     Returns R_cam_board (3, 3), t_cam_board_mm (3,), distance_mm (optical centre to the
     board centre; scales with the focal length used), tilt_deg (board normal against the
     optical axis), tilt_x_deg (about the camera x axis; positive: the board's lower edge
@@ -339,9 +352,18 @@ def board_pose(det: Detection, board: Board, camera: CameraModel) -> dict[str, A
         return None
     obj = board.object_points()[det.ids].astype(np.float64)
     img = det.points_px.astype(np.float64)
+    K, dist = camera.K, camera.dist_array
+    if camera.lens_model == "fisheye":
+        from ..geometry import undistort_pixels
+
+        xy = undistort_pixels(img, camera)
+        keep = np.all(np.isfinite(xy), axis=1)
+        if keep.sum() < 4:
+            return None
+        obj, img = obj[keep], np.ascontiguousarray(xy[keep])
+        K, dist = np.eye(3), None
     try:
-        ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist_array,
-                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     except cv2.error:
         return None
     if not ok:
