@@ -143,6 +143,33 @@ def test_rig_summary_counts_each_camera_and_the_views_they_share():
     assert {a["code"]: a["level"] for a in s["advice"]} == {"too_few_views_d": "FAIL", "shared_views_d": "WARN"}
 
 
+def test_rig_near_duplicates_are_per_camera():
+    """View 0003 repeats 0001's pose: a duplicate for a, which saw both; b never saw 0001,
+    so for b (and the set) 0003 is still a distinct view."""
+    from tofcal.capture import CameraSpec
+    from tofcal.check import CheckThresholds, summarize
+
+    rig = [CameraSpec("a", "color", {"image": "a"}), CameraSpec("b", "color", {"image": "b"})]
+    rows = _rows({"a": range(6), "b": range(2, 6)}, 6)
+    for r in rows:
+        i = int(r.view)
+        for s, seen in (("a", range(6)), ("b", range(2, 6))):
+            if i in seen:
+                k = 1 if (s == "a" and i == 3) else i
+                R, t = board_at(5.0 * k, -4.0 * k, 0, (30.0 * k, 0, 600 + 50 * k))
+                centre = R @ np.array([*BOARD.centre_mm, 0.0]) + t
+                r.figures["pose"][s] = {"R_cam_board": R, "centre_mm": centre,
+                                        "distance_mm": float(np.linalg.norm(centre))}
+    s = summarize(rows, cameras=("a", "b"), board_kind="checkerboard", thresholds=CheckThresholds(), rig=rig)
+    assert s["cameras"]["a"]["duplicates"] == {"0003": "0001"} and s["cameras"]["a"]["n_distinct"] == 5
+    assert s["cameras"]["b"]["duplicates"] == {} and s["cameras"]["b"]["n_distinct"] == 4
+    assert s["duplicates"] == {"0003": "0001"} and rows[3].has("duplicate")
+    assert (s["n_usable"], s["n_distinct"]) == (6, 6)
+    msgs = [a["message"] for a in s["advice"]]
+    assert "camera a: only 5 usable views (1 more are near-duplicates); 15 or more recommended, " \
+           "at least 11 needed" in msgs
+
+
 # ---------------------------------------------------------------------------------------
 # rendered rigs: robot (left, right, tof) and phone (main, wide fisheye, tof)
 # ---------------------------------------------------------------------------------------

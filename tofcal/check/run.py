@@ -540,9 +540,9 @@ def format_rig_summary(report: CheckReport) -> list[str]:
     shares, each camera's coverage, ROS ranges and tilt."""
     S = report.summary
     per = S.get("cameras", {})
+    dups = ", ".join(f"{a}~{b}" for a, b in S.get("duplicates", {}).items())
     L = [f"views {S['n_views']}, usable {S.get('n_usable', 0)} (in at least one camera), distinct "
-         f"{S.get('n_distinct', 0)}" + (f", near-duplicates: {', '.join(f'{a}~{b}' for a, b in S['duplicates'].items())}"
-                                       if S.get("duplicates") else "")]
+         f"{S.get('n_distinct', 0)}" + (f", near-duplicates: {dups}" if dups else "")]
     table = [["camera", "kind", "lens", "files", "found", "usable", "distinct", "no board in"]]
     for name, p in per.items():
         missed = _views_list(p["not_found_views"]) or "-"

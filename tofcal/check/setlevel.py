@@ -420,14 +420,14 @@ def summarize_rig(rows: list[ViewCheck], *, rig: list[CameraSpec], cameras: tupl
         dups = near_duplicates(poses, rotation_deg=th.duplicate_rotation_deg,
                                translation_frac=th.duplicate_translation_frac)
         usable_by[c.name], dups_by[c.name], use_rows[c.name] = {r.view for r in use}, dups, use
-        have = [r for r in rows if any(r.files.get(k) for k in c.streams.values())]
-        found = [r for r in rows if any(r.found.get(k) for k in board_streams(c, board_kind))]
+        have = {r.view for r in rows if any(r.files.get(k) for k in c.streams.values())}
+        found = {r.view for r in rows if any(r.found.get(k) for k in board_streams(c, board_kind))}
         per[c.name] = {"kind": c.kind, "lens_model": c.lens_model or "opencv5", "stream": s,
                        "streams": dict(c.streams), "n_files": len(have), "n_found": len(found),
                        "n_usable": len(use), "n_distinct": len([r for r in use if r.view not in dups]),
                        "usable_views": [r.view for r in use],
-                       "not_found_views": [r.view for r in have if r not in found],
-                       "missing_views": [r.view for r in rows if r not in have], "duplicates": dups,
+                       "not_found_views": [r.view for r in rows if r.view in have and r.view not in found],
+                       "missing_views": [r.view for r in rows if r.view not in have], "duplicates": dups,
                        "coverage": None, "ros": None, "tilt": None}
     # a view is a near-duplicate when it is one in the first camera (rig order) that says so
     merged: dict[str, str] = {}

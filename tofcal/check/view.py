@@ -396,11 +396,13 @@ def _ir_figures(row: ViewCheck, cam: str, ir: np.ndarray, region: np.ndarray | N
         if f["cnr_enhanced"] is not None and f["cnr_enhanced"] < th.ir_cnr_warn:
             dark.append(f"contrast/noise {f['cnr_enhanced']:.1f} < {th.ir_cnr_warn:g}")
         if dark:
-            row.add(stream_code(cam, "ir_dark"), f"{lab} too dark even after enhancement (" + ", ".join(dark) + ")")
+            row.add(stream_code(cam, "ir_dark"), f"{lab} too dark even after enhancement ({', '.join(dark)})")
         if f["saturated_board"] > th.ir_saturated_warn:
-            row.add(stream_code(cam, "ir_saturated"), f"{lab} saturated on {100 * f['saturated_board']:.1f}% of the board")
+            row.add(stream_code(cam, "ir_saturated"),
+                    f"{lab} saturated on {100 * f['saturated_board']:.1f}% of the board")
         if f["nosignal_board"] > th.ir_nosignal_warn:
-            row.add(stream_code(cam, "ir_nosignal"), f"{lab} has no signal on {100 * f['nosignal_board']:.1f}% of the board")
+            row.add(stream_code(cam, "ir_nosignal"),
+                    f"{lab} has no signal on {100 * f['nosignal_board']:.1f}% of the board")
         if f["sharpness_px"] is not None and f["sharpness_px"] > th.ir_sharpness_warn_px:
             row.add(stream_code(cam, "ir_blurry"), f"{lab} blurry: edge width {f['sharpness_px']:.1f} px "
                     f"(> {th.ir_sharpness_warn_px:g})")
