@@ -6,9 +6,9 @@ Entry points: :func:`calibrate_rig` (a rig of named cameras, ``tofcal calibrate 
 :func:`calibrate_pair` (the RGB-ToF pair, ``calibrate stereo``), :func:`calibrate_camera`
 (one camera, ``calibrate single``); each returns the solve and the results file to write,
 and reports its messages through ``on_note`` (warnings start with ``"warning: "``).
-The pieces every calibration job shares are here too: one prior loader
-(:func:`load_priors`), one detection-cache policy (:func:`detections_for`) and the image-size
-check (:func:`check_image_sizes`).
+The pieces every calibration job shares are here too: the detections (:func:`detections_for`)
+and the image-size check (:func:`check_image_sizes`); priors come from the one prior loader,
+tofcal.priors.
 """
 
 from __future__ import annotations
@@ -21,62 +21,13 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from .board import Board
-from .camera import LENS_MODELS, CameraModel
+from .camera import LENS_MODELS
 from .capture import CaptureSet, load_capture_set
 from .errors import InputError, SolveError, UsageError
+from .priors import load_priors
 
 
 # --- shared by every calibration job ------------------------------------------------------------
-def load_priors(priors: Sequence[str], config: Any, root: Path, cameras: Sequence[str]) -> dict[str, CameraModel]:
-    """{camera: CameraModel} from ``--prior`` values ([CAM=]FILE, repeatable) and rig.toml
-    [priors.<camera>] (file = ... or inline K / dist / image_size); an option overrides
-    rig.toml, one camera given by two options is a UsageError. ``cameras``: the camera
-    names the set has (a prior for another name is an InputError)."""
-    from .formats import load_any
-
-    def pick(d: dict, name: str, f: Path, where: str) -> CameraModel:
-        cams = d.get("cameras", {})
-        if name in cams:
-            return CameraModel.from_dict(cams[name], name=name)
-        if len(cams) == 1:
-            return CameraModel.from_dict(next(iter(cams.values())), name=name)
-        raise InputError(f"{f}: no camera {name!r} in the prior {where}")
-
-    out: dict[str, CameraModel] = {}
-    for name, entry in (getattr(config, "priors", None) or {}).items():
-        if name not in cameras or not isinstance(entry, dict):
-            continue
-        if "file" in entry:
-            f = Path(entry["file"])
-            f = f if f.is_absolute() else root / f
-            out[name] = pick(load_any(f, camera=name), name, f, f"named by rig.toml [priors.{name}]")
-        elif "K" in entry:
-            out[name] = CameraModel.from_dict(entry, name=name)
-    given: dict[str, Path] = {}
-    for text in priors or []:
-        text = str(text)
-        cam, sep, rest = text.partition("=")
-        if sep and cam in cameras:
-            path = Path(rest)
-            found = {cam: pick(load_any(path, camera=cam), cam, path, f"given as --prior {text}")}
-        elif sep and not Path(text).exists() and "/" not in cam:
-            raise UsageError(f"--prior {text}: no camera {cam!r} in this set (cameras: {', '.join(cameras)})")
-        else:
-            path = Path(text)
-            d = load_any(path)
-            found = {k: CameraModel.from_dict(v, name=k) for k, v in d.get("cameras", {}).items() if k in cameras}
-            if not found:
-                raise InputError(f"{path}: no {' or '.join(repr(c) for c in cameras)} camera in this "
-                                 f"calibration (name the camera: --prior {cameras[-1]}={path})")
-        for k, m in found.items():
-            if k in given:
-                raise UsageError(f"--prior: camera {k!r} is in both {given[k]} and {path}; give it once "
-                                 f"(--prior {k}=FILE picks one camera of a file)")
-            given[k] = path
-            out[k] = m
-    return out
-
-
 def detections_for(cs: CaptureSet, board: Board, detections: str | os.PathLike | None,
                    streams: Sequence[str], *, progress: bool = False, jobs: int | None = None):
     """The DetectionSet of ``cs``: read from a detections.json (its board must be ``board``;

@@ -61,67 +61,12 @@ class CheckReport:
 # ---------------------------------------------------------------------------------------
 # priors
 # ---------------------------------------------------------------------------------------
-def _camera_from_mapping(d: dict[str, Any], key: str, source: str) -> CameraModel:
-    """The prior camera ``key`` of a parsed file; InputError naming ``source``."""
-    if not isinstance(d, dict):
-        raise InputError(f"{source}: no intrinsics (expected a tofcal results file or K/dist/image_size)")
-    try:
-        return _camera_from_mapping_unchecked(d, key, source)
-    except InputError as e:
-        msg = str(e)
-        raise (e if msg.startswith(source) else InputError(f"{source}: {msg}")) from None
-
-
-def _camera_from_mapping_unchecked(d: dict[str, Any], key: str, source: str) -> CameraModel:
-    if "cameras" in d:
-        cams = d["cameras"]
-        names = [key] + (["tof", "ir"] if key == "tof" else [])
-        for n in names:
-            if n in cams:
-                return CameraModel.from_dict(cams[n], name=n)
-        if len(cams) == 1:
-            (n, c), = cams.items()
-            return CameraModel.from_dict(c, name=n)
-        raise InputError(f"{source}: no camera {key!r} in the file (has {', '.join(cams)})")
-    if "K" in d:
-        if "image_size" not in d:
-            raise InputError(f"{source}: missing field 'image_size'")
-        return CameraModel.from_dict(d, name=key)
-    raise InputError(f"{source}: no intrinsics (expected a tofcal results file or K/dist/image_size)")
-
-
 def load_prior(spec: str | os.PathLike | dict[str, Any], *, camera: str, root: Path | None = None) -> CameraModel:
-    """Rough intrinsics from a file (tofcal results JSON or any format tofcal reads) or an
-    inline rig.toml ``[priors.<camera>]`` table. camera : "rgb" or "tof"."""
-    if isinstance(spec, dict):
-        if "file" in spec:
-            p = Path(spec["file"])
-            return load_prior(p if p.is_absolute() or root is None else root / p, camera=camera)
-        return _camera_from_mapping(spec, camera, f"rig.toml [priors.{camera}]")
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"{path}: no such prior file")
-    if path.suffix.lower() == ".json":
-        from ..formats.results import read_json, validate
+    """Rough intrinsics from a file or a rig.toml ``[priors.<camera>]`` table: the one prior
+    loader, tofcal.priors.prior_camera."""
+    from ..priors import prior_camera
 
-        d = read_json(path)
-        if isinstance(d, dict) and "schema" in d:
-            # names a missing or malformed camera field; only the cameras of a prior are used
-            validate({**d, "kind": "single"} if d.get("kind") == "stereo" else d, str(path))
-        return _camera_from_mapping(d, camera, str(path))
-    try:
-        from ..formats import load_any
-    except ImportError:
-        raise InputError(f"{path}: only tofcal results JSON priors can be read in this build") from None
-    obj = load_any(path)
-    if isinstance(obj, CameraModel):
-        return obj
-    if isinstance(obj, dict):
-        return _camera_from_mapping(obj, camera, str(path))
-    cams = getattr(obj, "cameras", None)
-    if isinstance(cams, dict) and cams:
-        return cams.get(camera) or next(iter(cams.values()))
-    raise InputError(f"{path}: no camera intrinsics found")
+    return prior_camera(spec, camera=camera, root=root)
 
 
 GUESSED = "guessed: f = width / (2 tan 35 deg), centre principal point"
@@ -209,27 +154,20 @@ def detections_for(cs: CaptureSet, board: Board, views: list, *, cache: str | os
     file is updated in place: the new detections replace or join the ones it held for the
     views still in the set.
     """
-    from ..detect.stage import DetectionSet, detect_set
+    from ..detect.stage import DetectionSet, detect_set, merge_previous
 
     sub = CaptureSet(root=cs.root, views=views, config=cs.config, problems=[], folders=cs.folders,
                      rig=cs.rig, stream_types=cs.stream_types)
     ds = detect_set(sub, board, cache=cache, jobs=jobs, progress=show_progress)
     if cache is None:
         return ds
-    merged = list(ds.detections)
     path = Path(cache)
-    if path.is_file():
-        try:
-            old = DetectionSet.load(path)
-        except InputError:
-            old = None
-        if old is not None and old.board.spec == board.spec:
-            have = {(d.view, d.camera) for d in merged}
-            stems = {v.stem for v in cs.views}
-            merged += [d for d in old.detections if (d.view, d.camera) not in have and d.view in stems]
-    order = {v.stem: i for i, v in enumerate(cs.views)}
-    merged.sort(key=lambda d: (order.get(d.view, len(order)), d.camera))
-    DetectionSet(board=board, detections=merged, root=str(cs.root), options=ds.options).save(path, force=True)
+    try:
+        old = DetectionSet.load(path) if path.is_file() else None
+    except InputError:
+        old = None
+    DetectionSet(board=board, detections=merge_previous(ds, old, cs), root=str(cs.root),
+                 options=ds.options).save(path, force=True)
     return ds
 
 

@@ -21,7 +21,7 @@ def register(app: typer.Typer) -> None:
         debug_images: Optional[Path] = typer.Option(None, "--debug-images",
                                                     help="Write each image with the points drawn and numbered here."),
         jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes (default: all cores)."),
-        cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated subset of rgb,ir,depth."),
+        cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated subset of the streams: rgb,ir,depth (or a rig's camera names, ir, depth)."),
         no_cache: bool = typer.Option(False, "--no-cache", help="Detect every image again."),
         upsample: Optional[float] = typer.Option(None, "--upsample", min=0.05, max=8.0,
                                                  help="Resampling factor for the grid search, 0.05-8 "
@@ -48,10 +48,11 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
     if refine not in ("saddle", "none"):
         raise UsageError(f"--refine must be saddle or none, got {refine!r}")
     cams = [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None
-    for c in cams or ():
-        if c not in ("rgb", "ir", "depth"):
-            raise UsageError(f"--cameras: unknown camera {c!r}; expected rgb, ir or depth")
     cs = load_capture_set(capture_set)
+    streams = list(cs.stream_types) if cs.named else ["rgb", "ir", "depth"]
+    for c in cams or ():
+        if c not in streams:
+            raise UsageError(f"--cameras: unknown camera {c!r}; expected {', '.join(streams[:-1])} or {streams[-1]}")
     b = board_from_option(board, cs.root)
     for p in cs.problems:
         warn(p)
@@ -64,30 +65,30 @@ def detect_cli(capture_set: Path, *, board: str | None, output: Path | None, deb
     if previous is not None and not force and not _same_set(previous, cs):
         raise InputError(f"{output}: holds the detections of another set ({previous.root}); refusing to "
                          f"replace them (give -o another file name, or --force)")
-    if not any(v.path(c) is not None for v in cs.views for c in (cams or ("rgb", "ir", "depth"))):
+    if not any(v.path(c) is not None for v in cs.views for c in (cams or streams)):
         raise InputError(f"{cs.root}: no image files in {', '.join(f.name + '/' for f in cs.folders.values())}")
     if debug_images is not None and debug_images.exists() and not debug_images.is_dir():
         raise UsageError(f"{debug_images}: exists and is not a folder")
     if debug_images is not None:
-        check_not_inputs([debug_images / cam / f"{v.stem}.png" for v in cs.views for cam in ("rgb", "ir", "depth")
+        check_not_inputs([debug_images / cam / f"{v.stem}.png" for v in cs.views for cam in streams
                           if v.path(cam) is not None], cs)
     check_not_inputs([output], cs)
     if debug_images is not None and not force:
         for v in cs.views:
-            for cam in ("rgb", "ir", "depth"):
+            for cam in streams:
                 t = debug_images / cam / f"{v.stem}.png"
                 if v.path(cam) is not None and t.exists():
                     raise InputError(f"{t}: already exists (use --force to replace it)")
     ds = detect_set(cs, b, cameras=cams, cache=None if no_cache else output, jobs=jobs,
                     progress=show_progress(), upsample=upsample, refine=refine)
-    if cams and previous is not None and previous.board.spec == b.spec and previous.options == ds.options \
-            and _same_set(previous, cs):
+    if cams and previous is not None and _same_set(previous, cs):
         # --cameras runs a subset: the other cameras' detections in the file are kept
-        kept = [d for d in previous.detections if d.camera not in cams]
-        if kept:
-            order = {v.stem: i for i, v in enumerate(cs.views)}
-            ds.detections = sorted(ds.detections + kept, key=lambda d: (
-                order.get(d.view, len(order)), ("rgb", "ir", "depth").index(d.camera)))
+        from ..detect.stage import merge_previous
+
+        n_new = len(ds.detections)
+        ds.detections = merge_previous(ds, previous, cs)
+        kept = [d for d in ds.detections if d.camera not in cams]
+        if len(ds.detections) > n_new and kept:
             info(f"kept the {len(kept)} detections of {', '.join(sorted({d.camera for d in kept}))} "
                  f"already in {output}")
     if not ds.detections:

@@ -108,6 +108,23 @@ class DetectionSet:
         return cls.from_dict(read_json(path), source=str(path))
 
 
+def merge_previous(new: DetectionSet, previous: DetectionSet | None, capture_set) -> list[Detection]:
+    """The one detection-cache policy: the detections of a run (``new``) plus those of the
+    cache file it replaces (``previous``) that this run did not make (another camera, a view
+    detected before) for views still in ``capture_set``, when both were made with the same
+    board and options; in view order, then stream order. Returns the Detections; the
+    caller saves them."""
+    merged = list(new.detections)
+    if previous is not None and previous.board.spec == new.board.spec and previous.options == new.options:
+        have = {(d.view, d.camera) for d in merged}
+        stems = {v.stem for v in capture_set.views}
+        merged += [d for d in previous.detections if (d.view, d.camera) not in have and d.view in stems]
+    order = {v.stem: i for i, v in enumerate(capture_set.views)}
+    streams = list(getattr(capture_set, "folders", {}) or CAMERAS)
+    return sorted(merged, key=lambda d: (order.get(d.view, len(order)),
+                                         streams.index(d.camera) if d.camera in streams else len(streams)))
+
+
 # --- one task ------------------------------------------------------------------------------
 
 def _holes_detector(camera: str):
