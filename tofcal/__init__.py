@@ -38,6 +38,10 @@ _EXPORTS = {
     "RegisterOptions": "tofcal.depth.register", "RegisterJobOptions": "tofcal.depth.register",
     "RegisteredDepth": "tofcal.depth.register", "Registration": "tofcal.depth.register",
     "sample_color_on_tof": "tofcal.depth.register",
+    # ... and made dense with the colour images and stereo
+    "fuse_depth": "tofcal.depth.fuse", "fuse_set": "tofcal.depth.fuse", "FuseOptions": "tofcal.depth.fuse",
+    "FuseJobOptions": "tofcal.depth.fuse", "FusedDepth": "tofcal.depth.fuse", "StereoPair": "tofcal.depth.fuse",
+    "stereo_depth": "tofcal.depth.fuse", "score_depth": "tofcal.depth.fuse",
     # files
     "read_results": "tofcal.formats.results", "write_results": "tofcal.formats.results",
     "rig_view": "tofcal.formats.results", "load_any": "tofcal.formats", "export": "tofcal.formats",
