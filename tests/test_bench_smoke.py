@@ -141,10 +141,12 @@ def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     assert g12["pass"] is None and g12["measured"] is None
     # issue 12: the robot goals measured on the plan's robot set, the phone not in the plan
     rig_goals = [g for g in goals if g["issue"] == "12"]
-    assert len(rig_goals) == 15
+    assert len(rig_goals) == 16
     assert next(g for g in rig_goals if g["goal"] == "robot: right->left (colour pair) translation error")["measured"]
-    phone = next(g for g in rig_goals if g["goal"].startswith("phone:"))
-    assert phone["pass"] is None and "not in this run's plan" in phone["note"]
+    phone = [g for g in rig_goals if g["goal"].startswith("phone:")]
+    assert len(phone) == 2  # the fisheye model, and opencv5 in its place
+    assert all(g["pass"] is None and g["measured"] is None for g in phone)
+    assert "not in this run's plan" in phone[0]["note"]
 
 
 def test_subsets_share_the_rendered_views(tmp_path):
