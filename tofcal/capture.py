@@ -85,6 +85,53 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
+class TofRawConfig:
+    """rig.toml's ``[tof]`` table: how the raw frames in ``raw/<stem>.npy`` were taken
+    (docs/conventions.md, "Raw ToF"). frequencies_mhz : in frame order; phase_offset_rad :
+    per frequency (None: 0); bucket_phases_deg : theta_k of the four samples of each
+    frequency in file order (default 0, 90, 180, 270; the opposite sign convention is
+    0, -90, -180, -270)."""
+
+    frequencies_mhz: tuple[float, ...]
+    phase_offset_rad: tuple[float, ...] | None = None
+    bucket_phases_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)
+
+
+TOF_KEYS = ("frequencies_mhz", "phase_offset_rad", "bucket_phases_deg")
+
+
+def _numbers(path: Path, key: str, value: Any, n: int | None = None) -> tuple[float, ...]:
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+        raise InputError(f"{path}: field 'tof.{key}' must be a list of numbers, got {value!r}")
+    if n is not None and len(value) != n:
+        raise InputError(f"{path}: field 'tof.{key}' needs {n} values, got {len(value)}")
+    return tuple(float(x) for x in value)
+
+
+def read_tof_table(path: Path, table: Any) -> TofRawConfig | None:
+    """The [tof] table of rig.toml, None without one; InputError naming rig.toml and the field
+    for a missing or malformed value (the frequencies are required)."""
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: field 'tof' must be a table ([tof])")
+    if "frequencies_mhz" not in table:
+        raise InputError(f"{path}: field 'tof.frequencies_mhz' is missing (the modulation frequencies of "
+                         f"the raw frames, e.g. [20, 100])")
+    f = _numbers(path, "frequencies_mhz", table["frequencies_mhz"])
+    if any(x <= 0 for x in f) or len(set(f)) != len(f):
+        raise InputError(f"{path}: field 'tof.frequencies_mhz' must be distinct positive MHz, got {list(f)}")
+    off = table.get("phase_offset_rad")
+    off = None if off is None else _numbers(path, "phase_offset_rad", off, len(f))
+    buckets = _numbers(path, "bucket_phases_deg", table.get("bucket_phases_deg", [0, 90, 180, 270]), 4)
+    if sorted(round(b % 360.0, 6) for b in buckets) != [0.0, 90.0, 180.0, 270.0]:
+        raise InputError(f"{path}: field 'tof.bucket_phases_deg' must be the steps 0, 90, 180, 270 deg in "
+                         f"some order (signs allowed), got {list(buckets)}")
+    return TofRawConfig(f, off, buckets)
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """What rig.toml says (all optional)."""
 
@@ -97,10 +144,12 @@ class RigConfig:
     unknown: list[str] = field(default_factory=list)  # keys tofcal does not read (typos)
     cameras: tuple[CameraSpec, ...] = ()  # declared [cameras.*] (empty: the default layout)
     folder_of: dict[str, str] = field(default_factory=dict)  # stream key -> folder name
+    tof: TofRawConfig | None = None  # [tof]: the raw frames' frequencies and conventions
 
 
 #: what rig.toml may hold (docs/capture-format.md); [check] is capture-check's thresholds
-RIG_KEYS = {"board": None, "depth": ("unit_mm", "kind"), "priors": None, "check": None, "cameras": None}
+RIG_KEYS = {"board": None, "depth": ("unit_mm", "kind"), "priors": None, "check": None, "cameras": None,
+            "tof": TOF_KEYS}
 CAMERA_KEYS = {"color": ("kind", "images", "lens_model"), "tof": ("kind", "ir", "depth", "lens_model")}
 
 
@@ -178,10 +227,12 @@ def read_rig_toml(path: Path) -> RigConfig:
         raise InputError(f"{path}: field 'priors' must be a table")
     unknown = [k for k in raw if k not in RIG_KEYS]
     unknown += [f"depth.{k}" for k in depth if k not in RIG_KEYS["depth"]]
+    tof = read_tof_table(path, raw.get("tof"))
+    unknown += [f"tof.{k}" for k in raw.get("tof", {}) if k not in TOF_KEYS]
     cameras, folder_of = _read_cameras(path, raw.get("cameras"))
     return RigConfig(board=board, depth_unit_mm=float(unit), depth_kind=kind,
                      depth_kind_given="kind" in depth, priors=priors, raw=raw, unknown=unknown,
-                     cameras=cameras, folder_of=folder_of)
+                     cameras=cameras, folder_of=folder_of, tof=tof)
 
 
 def _read_cameras(path: Path, table: Any) -> tuple[tuple[CameraSpec, ...], dict[str, str]]:
@@ -272,7 +323,7 @@ def load_capture_set(root: str | os.PathLike) -> CaptureSet:
         types = {"rgb": "rgb", "ir": "ir", "depth": "depth"}
     for k in config.unknown:
         problems.append(f"{root / 'rig.toml'}: unknown key {k!r} ignored (known: board, depth.unit_mm, "
-                        f"depth.kind, priors, check, cameras)")
+                        f"depth.kind, priors, check, cameras, tof.{', tof.'.join(TOF_KEYS)})")
     by_cam: dict[str, dict[str, Path]] = {}
     for cam, folder in folders.items():
         files: dict[str, Path] = {}

@@ -679,22 +679,12 @@ def render_tof(pose: Pose, rig: Rig, cfg: SynthConfig, rng: np.random.Generator 
                              cfg, rng, hot, depth_model=rig.depth_model)
 
 
-def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
-                      R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig,
-                      rng: np.random.Generator | None,
-                      hot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *,
-                      depth_model: DepthModel) -> tuple[np.ndarray, np.ndarray]:
-    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) a ToF camera measures.
-
-    camera, R_ref_cam, t_ref_cam_mm : its true model and pose in the reference frame;
-    R_ref_board, t_ref_board_mm : the board pose there (the wall is the plane z =
-    :func:`wall_distance_mm` of the reference frame). Amplitude per sub-sample:
-    ir_white_counts * reflectance * cos(incidence) * (near / range)^2; depth per pixel: the
-    amplitude-weighted mean of the sub-sample depths (mixed pixels, ``cfg.depth_kind``),
-    then ``depth_model.measured_from_true``, noise sigma = depth_noise_k / sqrt(A) and
-    invalid (0) where the amplitude is below depth_min_amplitude or dropped out.
-    ``hot``: (rows, cols, values) of hot pixels; rng None: no noise and no hot pixels.
-    """
+def board_tof_bands(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
+                    R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig):
+    """The ToF sub-samples of the board (and the wall behind it), band by band: yields
+    (r0, r1, a, s, norm) for image rows r0:r1, with a (S, r1 - r0, w) the sub-samples'
+    amplitude (ir_white_counts * reflectance * cos(incidence) * (near / range)^2), s their
+    z-depth (mm) and norm = ||(x_n, y_n, 1)|| (radial distance = s * norm)."""
     board = cfg.board_obj
     xs, ys = subsample_rays(camera, cfg.tof_supersample)
     w, h = camera.image_size
@@ -704,8 +694,6 @@ def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: 
     n_board = R[:, 2]
     nw = [float(v) for v in n_wall]
     nb = [float(v) for v in n_board]
-    amp = np.empty((h, w))
-    amp_depth = np.empty((h, w))
     win = _board_window(xs, ys, R, t, board)
     white = float(cfg.ir_white_counts)
     for r0 in range(0, h, _BAND_ROWS):
@@ -725,6 +713,29 @@ def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: 
                 a_b = white * refl * cos_b * (near / (s_b * nb_)) ** 2
             a[:, :, cols] = np.where(hit, a_b, a[:, :, cols])
             s[:, :, cols] = np.where(hit, s_b, s[:, :, cols])
+        yield r0, r1, a, s, norm
+
+
+def render_tof_camera(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
+                      R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig,
+                      rng: np.random.Generator | None,
+                      hot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *,
+                      depth_model: DepthModel) -> tuple[np.ndarray, np.ndarray]:
+    """(amplitude (h, w) uint16, depth (h, w) uint16 mm, 0 invalid) a ToF camera measures.
+
+    camera, R_ref_cam, t_ref_cam_mm : its true model and pose in the reference frame;
+    R_ref_board, t_ref_board_mm : the board pose there (the wall is the plane z =
+    :func:`wall_distance_mm` of the reference frame). Amplitude per sub-sample:
+    ir_white_counts * reflectance * cos(incidence) * (near / range)^2; depth per pixel: the
+    amplitude-weighted mean of the sub-sample depths (mixed pixels, ``cfg.depth_kind``),
+    then ``depth_model.measured_from_true``, noise sigma = depth_noise_k / sqrt(A) and
+    invalid (0) where the amplitude is below depth_min_amplitude or dropped out.
+    ``hot``: (rows, cols, values) of hot pixels; rng None: no noise and no hot pixels.
+    """
+    w, h = camera.image_size
+    amp = np.empty((h, w))
+    amp_depth = np.empty((h, w))
+    for r0, r1, a, s, norm in board_tof_bands(camera, R_ref_cam, t_ref_cam_mm, R_ref_board, t_ref_board_mm, cfg):
         d = s if cfg.depth_kind == "z" else s * norm
         amp[r0:r1] = a.mean(axis=0)
         amp_depth[r0:r1] = (a * d).mean(axis=0)
@@ -913,14 +924,40 @@ def _rig_toml(cfg: SynthConfig) -> str:
     )
 
 
+def _raw_toml(spec) -> str:
+    f = ", ".join(f"{x:g}" for x in spec.frequencies_mhz)
+    o = ", ".join(repr(float(x)) for x in spec.phase_offset_rad)
+    return ("\n# raw four-bucket frames in raw/<stem>.npy (docs/conventions.md, Raw ToF)\n[tof]\n"
+            f"frequencies_mhz = [{f}]\nphase_offset_rad = [{o}]\nbucket_phases_deg = [0, 90, 180, 270]\n")
+
+
+def _write_raw_view(out_dir: Path, stem: str, pose: Pose, rig: Rig, cfg: SynthConfig, spec, files: dict[str, str],
+                    *, view: int) -> None:
+    """raw/<stem>.npy and its truth (tofcal.synth_raw), noise from the stream (seed, 300, view)."""
+    from .formats.results import sha256_file
+    from .synth_raw import npy_bytes, render_raw_board
+
+    rng = np.random.default_rng([cfg.seed, 300, view]) if cfg.noise else None
+    frames, radial, mixed = render_raw_board(rig.tof, rig.R_rgb_tof, rig.t_rgb_tof_mm, pose.R_rgb_board,
+                                             pose.t_rgb_board_mm, cfg, spec, rng, depth_model=rig.depth_model)
+    for rel, a in ((f"raw/{stem}.npy", frames), (f"truth/raw/{stem}.npy", radial),
+                   (f"truth/raw_mixed/{stem}.npy", mixed)):
+        _write_bytes_atomic(out_dir / rel, npy_bytes(a))
+        files[rel] = sha256_file(out_dir / rel)
+
+
 def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, force: bool = False,
                on_view: Callable[[int, int], None] | None = None,
-               argv: list[str] | None = None) -> dict[str, Any]:
+               argv: list[str] | None = None, raw: Any = None) -> dict[str, Any]:
     """Render the capture set of ``cfg`` into ``out_dir``; returns the truth dict written.
 
     Writes ``rgb/NNNN.png`` (8-bit BGR), ``ir/NNNN.png`` (uint16 amplitude),
     ``depth/NNNN.png`` (uint16 mm, 0 invalid), ``rig.toml`` and ``truth.json`` (results
-    schema, kind "truth"; its ``files`` maps every written image to its sha256). Refuses a
+    schema, kind "truth"; its ``files`` maps every written image to its sha256). With ``raw``
+    (a :class:`tofcal.synth_raw.RawSpec`) also ``raw/NNNN.npy`` (4 F, h, w) uint16 four-bucket
+    frames, their truth ``truth/raw/NNNN.npy`` (true radial distance, float32 mm) and
+    ``truth/raw_mixed/NNNN.npy`` (bool mixed pixels), and a ``[tof]`` table in rig.toml
+    (docs/synth.md, "Raw ToF"; the other images are the same bytes as without). Refuses a
     non-empty ``out_dir`` unless ``force``. Views are rendered one at a time (bounded
     memory); ``on_view(done, total)`` is called after each. Only
     ``truth.json``'s ``provenance`` (time, command line) differs between runs of one config.
@@ -939,9 +976,16 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, force: bool = Fa
             path = out_dir / sub / f"{i:04d}.png"
             _write_png(path, img)
             files[f"{sub}/{path.name}"] = sha256_file(path)
+        if raw is not None:
+            _write_raw_view(out_dir, f"{i:04d}", pose, rig, cfg, raw, files, view=i)
         if on_view is not None:
             on_view(i + 1, len(poses))
-    write_text_atomic(out_dir / "rig.toml", _rig_toml(cfg))
+    write_text_atomic(out_dir / "rig.toml", _rig_toml(cfg) + ("" if raw is None else _raw_toml(raw)))
+    if raw is not None:
+        truth["raw"] = {**raw.to_dict(), "frames": "raw/<stem>.npy (4 F, h, w) uint16, frequency-major, "
+                        "buckets 0, 90, 180, 270 deg", "truth": "truth/raw/<stem>.npy: true radial distance, "
+                        "float32 mm; truth/raw_mixed/<stem>.npy: bool mixed pixels",
+                        "encoded_distance": "depth_model.measured_from_true(true radial distance)"}
     truth["files"] = files
     truth["provenance"] = provenance(board=cfg.board_obj, options=cfg.to_dict(), argv=argv)
     write_results(out_dir / "truth.json", truth)
