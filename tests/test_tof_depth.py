@@ -215,7 +215,7 @@ def test_speed_one_vga_shot():
     q = rng.integers(100, 2000, (8, 480, 640)).astype(np.uint16)
     t0 = time.process_time()
     tof_depth(q, TofDepthOptions())
-    assert time.process_time() - t0 < 3.0  # vectorized: ~0.3 s on one core
+    assert time.process_time() - t0 < 3.0  # vectorized: ~0.43 s CPU measured
 
 
 # --- the synthetic rig ------------------------------------------------------------------------
@@ -258,3 +258,84 @@ def test_synth_raw_truth_and_decoding(raw_set):
     assert wrong.sum() > 0 and (wrong & hi).sum() / hi.sum() <= 1e-3
     assert (hi & ~m).sum() / (~m).sum() >= 0.80
     assert m.mean() > 0.01  # mixed pixels at the board's edges
+
+
+# --- the CLI -----------------------------------------------------------------------------------
+
+def test_cli_tof_depth_writes_a_capture_set(raw_set, tmp_path, run_cli):
+    import cv2
+
+    from tofcal.capture import load_capture_set, read_depth
+
+    src, truth = raw_set
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli("tof-depth", src, "-o", out, "--jobs", "2")
+    assert code == 0, stderr
+    assert "4 shots decoded" in stdout and f"Wrote {out / 'rig.toml'}" in stderr
+    assert sorted(p.name for p in out.iterdir()) == ["confidence", "depth", "ir", "rig.toml"]
+    cs = load_capture_set(out)
+    assert cs.config.depth_kind == "radial" and cs.config.board == truth["board"]["spec"] and not cs.problems
+    assert len(cs.paired("ir", "depth")) == 4
+    stem = "0002"
+    conf = cv2.imread(str(out / "confidence" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+    depth = cv2.imread(str(out / "depth" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+    ir = cv2.imread(str(out / "ir" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+    assert conf.dtype == depth.dtype == ir.dtype == np.uint16 and conf.shape == (120, 160)
+    assert ((depth == 0) <= (conf == 0)).all()  # no depth, no confidence
+    # the library's result, written as documented
+    spec = truth["raw"]
+    r = tof_depth(np.load(src / "raw" / f"{stem}.npy"),
+                  TofDepthOptions(frequencies_mhz=spec["frequencies_mhz"], phase_offset_rad=spec["phase_offset_rad"]))
+    np.testing.assert_array_equal(conf, np.rint(r.confidence * 65535).astype(np.uint16))
+    d = read_depth(out / "depth" / f"{stem}.png")
+    assert np.nanmax(np.abs(d - r.depth_mm)) <= 0.5
+    # z-depth with the true ToF intrinsics: radial / ||(x_n, y_n, 1)||
+    outz = tmp_path / "outz"
+    code, _, stderr = run_cli("tof-depth", src, "-o", outz, "--depth-kind", "z", "--calib", src / "truth.json")
+    assert code == 0, stderr
+    assert load_capture_set(outz).config.depth_kind == "z"
+    dz = read_depth(outz / "depth" / f"{stem}.png")
+    both = np.isfinite(dz) & np.isfinite(d)
+    assert both.mean() > 0.9
+    assert (dz[both] <= d[both] + 0.5).all() and (d[both] - dz[both]).max() > 20  # z < radial off-axis
+
+
+@pytest.mark.parametrize("case", ["shape", "dtype", "frequencies", "no_tof"])
+def test_cli_bad_input_one_line_no_outputs(raw_set, tmp_path, run_cli, case):
+    import shutil
+
+    src = tmp_path / "set"
+    (src / "raw").mkdir(parents=True)
+    good = np.load(raw_set[0] / "raw" / "0000.npy")
+    np.save(src / "raw" / "0000.npy", good)
+    toml = (raw_set[0] / "rig.toml").read_text()
+    bad = src / "raw" / "0001.npy"
+    if case == "shape":
+        np.save(bad, good[:6])
+        want = f"{bad}: raw frames must be (8, H, W)"
+    elif case == "dtype":
+        np.save(bad, good.astype(np.int32))
+        want = f"{bad}: raw frames must be float32 or uint16, got int32"
+    elif case == "frequencies":
+        toml = toml.replace("frequencies_mhz = [20, 100]\n", "")
+        want = f"{src / 'rig.toml'}: field 'tof.frequencies_mhz' is missing"
+    else:
+        toml = toml.split("[tof]")[0].replace("# raw four-bucket", "#")
+        want = f"{src / 'rig.toml'}: no [tof] table"
+    (src / "rig.toml").write_text(toml)
+    if not bad.exists():
+        shutil.copy(src / "raw" / "0000.npy", bad)
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli("tof-depth", src, "-o", out)
+    assert code == 1
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tofcal: error: ") and want in lines[0], stderr
+    assert not out.exists()
+
+
+def test_cli_usage_errors(raw_set, tmp_path, run_cli):
+    code, _, stderr = run_cli("tof-depth", raw_set[0], "-o", tmp_path / "o", "--depth-kind", "z")
+    assert code == 2 and "--calib" in stderr
+    code, _, stderr = run_cli("tof-depth", raw_set[0], "-o", raw_set[0] / "raw" / "x")
+    assert code == 1 and "inside its raw/" in stderr
+    assert not (raw_set[0] / "raw" / "x").exists()

@@ -42,6 +42,10 @@ _EXPORTS = {
     "fuse_depth": "tofcal.depth.fuse", "fuse_set": "tofcal.depth.fuse", "FuseOptions": "tofcal.depth.fuse",
     "FuseJobOptions": "tofcal.depth.fuse", "FusedDepth": "tofcal.depth.fuse", "StereoPair": "tofcal.depth.fuse",
     "stereo_depth": "tofcal.depth.fuse", "score_depth": "tofcal.depth.fuse",
+    # ... and decoded from raw ToF frames
+    "tof_depth": "tofcal.depth.tof", "tof_depth_set": "tofcal.depth.tof", "TofDepthOptions": "tofcal.depth.tof",
+    "TofDepthJobOptions": "tofcal.depth.tof", "TofDepth": "tofcal.depth.tof", "TofDepthJob": "tofcal.depth.tof",
+    "decode_raw": "tofcal.depth.tof", "unwrap": "tofcal.depth.tof",
     # files
     "read_results": "tofcal.formats.results", "write_results": "tofcal.formats.results",
     "rig_view": "tofcal.formats.results", "load_any": "tofcal.formats", "export": "tofcal.formats",

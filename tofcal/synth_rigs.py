@@ -335,7 +335,7 @@ def _check_ties(poses: list[RigPose], cameras: dict[str, RigCamera], reference: 
 
 def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bool = False,
                    on_view: Callable[[int, int], None] | None = None,
-                   argv: list[str] | None = None) -> dict[str, Any]:
+                   argv: list[str] | None = None, raw: Any = None) -> dict[str, Any]:
     """Render the capture set of ``cfg`` into ``out_dir``; returns the truth dict written.
 
     ``pair`` is :func:`tofcal.synth.synthesize` (rgb/, ir/, depth/, truth schema v1). The
@@ -344,13 +344,16 @@ def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bo
     table per camera and ``truth.json`` (schema v2, :func:`rig_truth_dict`, plus ``files``:
     sha256 of every image, and provenance). Every camera gets an image in every view, seen
     or not. Refuses a non-empty ``out_dir`` unless ``force`` (then only the NNNN.png views
-    of the earlier set are deleted). ``on_view(done, total)`` after each view.
+    of the earlier set are deleted). ``on_view(done, total)`` after each view. ``raw`` (a
+    :class:`tofcal.synth_raw.RawSpec`): also the raw ToF frames and their truth, pair rig only.
     """
     from .formats.results import provenance, sha256_file, write_json_atomic, write_text_atomic
     from .synth import _prepare_out, _write_png, sample_rig_poses, synthesize
 
     if cfg.rig == "pair":
-        return synthesize(cfg.synth, out_dir, force=force, on_view=on_view, argv=argv)
+        return synthesize(cfg.synth, out_dir, force=force, on_view=on_view, argv=argv, raw=raw)
+    if raw is not None:
+        raise InputError(f"synth: raw ToF frames are rendered for the pair rig only, not {cfg.rig!r}")
     out_dir = Path(out_dir)
     cameras, reference = cfg.cameras()
     folders = _folders(cameras)

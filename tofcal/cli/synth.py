@@ -53,6 +53,10 @@ def register(app: typer.Typer) -> None:
                                    "and spheres (depth edges, occlusions, textured and untextured surfaces, a "
                                    "patch too dark for the ToF), with the true z-depth of every camera in "
                                    "truth/<camera>/<stem>.npy (docs/synth.md, Scenes)."),
+        raw: bool = typer.Option(False, "--raw", help="pair rig: also raw four-bucket ToF frames at 20 and 100 MHz "
+                                 "in raw/<stem>.npy ((8, h, w) uint16, rig.toml [tof]) with the true radial "
+                                 "distance in truth/raw/<stem>.npy and the mixed pixels in "
+                                 "truth/raw_mixed/<stem>.npy (docs/synth.md, Raw ToF)."),
     ) -> None:
         import time
 
@@ -62,6 +66,8 @@ def register(app: typer.Typer) -> None:
 
         if rig not in RIGS:
             raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
+        if raw and (rig != "pair" or scene):
+            raise UsageError("--raw: the pair rig's boards only (not --scene, not the robot or phone rig)")
         sizes = {"--rgb-size": rgb_size, "--tof-size": tof_size}
         if rig != "pair":
             given = [k for k, v in sizes.items() if v is not None]
@@ -89,7 +95,9 @@ def register(app: typer.Typer) -> None:
                 truth = synthesize_scene(cfg, out_dir, force=force,
                                          on_view=lambda done, total: bar.update(task, completed=done))
             else:
-                truth = synthesize_rig(cfg, out_dir, force=force,
+                from ..synth_raw import RawSpec
+
+                truth = synthesize_rig(cfg, out_dir, force=force, raw=RawSpec() if raw else None,
                                        on_view=lambda done, total: bar.update(task, completed=done))
         wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         if scene:
@@ -114,7 +122,7 @@ def register(app: typer.Typer) -> None:
         out.print(f"{len(truth['views'])} views rendered in {wall_s:.1f} s ({cpu_s:.1f} s CPU); "
                   f"board distance {near:.0f}-{far:.0f} mm; true depth model z = {dm['scale']:g} * z_measured "
                   f"{dm['offset_mm']:+g} mm{seen}")
-        for sub in folders:
+        for sub in folders + (("raw", "truth/raw", "truth/raw_mixed") if raw else ()):
             wrote(out_dir / sub)
         wrote(out_dir / "rig.toml")
         wrote(out_dir / "truth.json")

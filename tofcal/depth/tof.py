@@ -356,3 +356,194 @@ def tof_depth(raw: np.ndarray, options: TofDepthOptions = TofDepthOptions(), *, 
     cues = {"noise": c_noise, "wrap": c_wrap, "agree": c_agree, "gradient": c_grad, "sigma_mm": u.sigma_mm,
             "wrap_risk": u.wrap_risk, "chi2": u.chi2, "strong": strong}
     return TofDepth(depth, ph.amplitude[h], np.clip(conf, 0.0, 1.0), kind, cues, noise, u.wraps)
+
+
+# --- the job over a capture set (tofcal tof-depth) ------------------------------------------------
+
+@dataclass(frozen=True)
+class TofDepthJobOptions:
+    """depth_kind : "radial" (the sensor's distance) or "z" (needs ``calib``); calib : a results
+    dict or file with the ToF camera's intrinsics (z-depth); tof : which ToF camera of the
+    calibration (default its first); jobs : shots decoded in parallel (threads); depth : the
+    per-shot options, whose frequencies and conventions rig.toml's [tof] overrides."""
+
+    depth_kind: str = "radial"
+    calib: Any = None
+    tof: str | None = None
+    jobs: int = 1
+    depth: TofDepthOptions = TofDepthOptions()
+
+    def __post_init__(self) -> None:
+        from ..errors import UsageError
+
+        if self.depth_kind not in ("radial", "z"):
+            raise UsageError(f"--depth-kind must be radial or z, got {self.depth_kind!r}")
+        if self.depth_kind == "z" and self.calib is None:
+            raise UsageError("--depth-kind z needs the ToF intrinsics: pass --calib CALIB")
+        if int(self.jobs) < 1:
+            raise UsageError(f"--jobs must be at least 1, got {self.jobs}")
+
+
+@dataclass
+class TofDepthView:
+    """One shot's outputs: PNG bytes of depth (uint16 mm, 0 = none), ir (uint16 amplitude) and
+    confidence (uint16, 65535 = 1.0), and its statistics."""
+
+    stem: str
+    depth_png: bytes
+    ir_png: bytes
+    confidence_png: bytes
+    stats: dict[str, Any]
+
+
+@dataclass
+class TofDepthJob:
+    """root : the source set; depth_kind; rig_toml : the output set's rig.toml text; views : the
+    per-shot statistics in stem order; warnings."""
+
+    root: Path
+    depth_kind: str
+    rig_toml: str
+    views: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _png(a: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", a, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:  # pragma: no cover - cv2 encodes any uint16 (h, w) array
+        raise InputError("tof-depth: could not encode a PNG")
+    return buf.tobytes()
+
+
+def _u16(a: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    return np.clip(np.rint(np.nan_to_num(a * scale, nan=0.0)), 0, 65535).astype(np.uint16)
+
+
+def raw_frames(path: Path, n_frequencies: int, *, mmap: bool = False) -> np.ndarray:
+    """One shot's raw frames from a .npy; InputError naming the file for a wrong shape or dtype."""
+    try:
+        a = np.load(path, allow_pickle=False, mmap_mode="r" if mmap else None)
+    except Exception as e:  # numpy raises several types for a bad file
+        raise InputError(f"{path}: cannot read .npy ({e})") from None
+    if a.dtype not in (np.float32, np.float64, np.uint16):
+        raise InputError(f"{path}: raw frames must be float32 or uint16, got {a.dtype}")
+    if a.ndim != 3 or a.shape[0] != 4 * n_frequencies:
+        raise InputError(f"{path}: raw frames must be ({4 * n_frequencies}, H, W) (4 samples x {n_frequencies} "
+                         f"frequencies), got shape {a.shape}")
+    return a
+
+
+def _out_rig_toml(cfg, depth_kind: str, source: Path) -> str:
+    lines = [f"# ToF depth decoded from {source}/raw by `tofcal tof-depth` (docs/tof-depth.md)."]
+    if cfg.board:
+        lines.append(f'board = "{cfg.board}"')
+    lines += ["", "[depth]", "unit_mm = 1.0", f'kind = "{depth_kind}"']
+    tofs = [c for c in cfg.cameras if c.kind == "tof"]
+    if tofs:
+        c = tofs[0]
+        lines += ["", f"[cameras.{c.name}]", 'kind = "tof"', 'ir = "ir"', 'depth = "depth"']
+        if c.lens_model:
+            lines.append(f'lens_model = "{c.lens_model}"')
+    return "\n".join(lines) + "\n"
+
+
+def tof_depth_set(capture_set: str | os.PathLike, options: TofDepthJobOptions = TofDepthJobOptions(), *,
+                  on_view: Callable[[TofDepthView], None] | None = None) -> TofDepthJob:
+    """Decode every ``SET/raw/<stem>.npy`` with rig.toml's ``[tof]`` into depth, amplitude and
+    confidence; ``on_view(TofDepthView)`` gets each shot in stem order (the CLI writes them).
+
+    Every raw file's shape and dtype is checked before the first shot is decoded, so a bad
+    input stops the job before anything is handed out. InputError (one line naming the file)
+    for a set without rig.toml, [tof] or frequencies, no raw/ files, a wrong shape or dtype,
+    or frames whose size is not the calibration's ToF camera's.
+    """
+    from ..capture import _stem_key, read_rig_toml
+
+    root = Path(capture_set)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such capture-set folder")
+    toml = root / "rig.toml"
+    if not toml.is_file():
+        raise InputError(f"{toml}: no such file (tof-depth needs its [tof] frequencies_mhz)")
+    cfg = read_rig_toml(toml)
+    if cfg.tof is None:
+        raise InputError(f"{toml}: no [tof] table (tof-depth needs [tof] frequencies_mhz, e.g. [20, 100])")
+    opts = TofDepthOptions(**{**{k: getattr(options.depth, k) for k in options.depth.__dataclass_fields__},
+                              "frequencies_mhz": cfg.tof.frequencies_mhz,
+                              "phase_offset_rad": cfg.tof.phase_offset_rad,
+                              "bucket_phases_deg": cfg.tof.bucket_phases_deg})
+    F = len(opts.frequencies_mhz)
+    raw_dir = root / "raw"
+    paths = sorted((p for p in raw_dir.glob("*.npy") if not p.name.startswith(".")),
+                   key=lambda p: _stem_key(p.stem)) if raw_dir.is_dir() else []
+    if not paths:
+        raise InputError(f"{raw_dir}: no raw frames (<stem>.npy)")
+    shapes = {p: raw_frames(p, F, mmap=True).shape for p in paths}
+    rays = None
+    if options.depth_kind == "z":
+        rays = _rays_from_calib(options.calib, options.tof)
+        for p, s in shapes.items():
+            if s[1:] != rays.shape[:2]:
+                raise InputError(f"{p}: frames are {s[2]}x{s[1]} px, the calibration's ToF camera is "
+                                 f"{rays.shape[1]}x{rays.shape[0]}")
+    job = TofDepthJob(root, options.depth_kind, _out_rig_toml(cfg, options.depth_kind, root))
+    if cfg.depth_kind_given and cfg.depth_kind != options.depth_kind:
+        job.warnings.append(f"{toml}: [depth] kind {cfg.depth_kind!r} describes depth/; the decoded depth is "
+                            f"{options.depth_kind!r}")
+
+    def one(p: Path) -> TofDepthView:
+        import time
+
+        t0 = time.process_time()
+        r = tof_depth(raw_frames(p, F), opts, rays=rays, source=str(p))
+        cpu = time.process_time() - t0
+        v = r.valid
+        stats = {"view": p.stem, "valid": float(v.mean()), "confident": float((r.confidence > 0.5).mean()),
+                 "median_sigma_mm": float(np.median(r.cues["sigma_mm"][v])) if v.any() else None,
+                 "read_noise": r.noise.read_noise, "noise_gain": r.noise.gain, "cpu_s": cpu}
+        return TofDepthView(p.stem, _png(_u16(r.depth_mm)), _png(_u16(r.amplitude)),
+                            _png(_u16(r.confidence, 65535.0)), stats)
+
+    jobs = int(options.jobs)
+    if jobs == 1:
+        results = map(one, paths)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=jobs)
+        results = pool.map(one, paths)
+    try:
+        for view in results:
+            job.views.append(view.stats)
+            if on_view is not None:
+                on_view(view)
+    finally:
+        if jobs > 1:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return job
+
+
+def _rays_from_calib(calib: Any, tof: str | None) -> np.ndarray:
+    """(h, w, 3) rays (x_n, y_n, 1) of the calibration's ToF camera's pixel centres."""
+    from ..camera import CameraModel
+    from ..formats.results import read_results, rig_view
+    from ..geometry import pixel_grid, undistort_pixels
+
+    source = "calibration"
+    if not isinstance(calib, dict):
+        source = str(calib)
+        calib = read_results(calib)
+    cams = rig_view(calib)["cameras"]
+    tofs = [n for n, c in cams.items() if c.get("kind") == "tof"]
+    name = tof or (tofs[0] if tofs else None)
+    if name is None or name not in cams:
+        raise InputError(f"{source}: no ToF camera {name or ''} (cameras: {', '.join(cams)})".replace("  ", " "))
+    try:
+        model = CameraModel.from_dict(cams[name], name=name)
+    except InputError as e:
+        raise InputError(f"{source}: {e}") from None
+    w, h = model.image_size
+    xy = undistort_pixels(pixel_grid(w, h), model)
+    return np.concatenate([xy, np.ones((len(xy), 1))], 1).reshape(h, w, 3)
