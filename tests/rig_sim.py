@@ -89,10 +89,14 @@ def _visible(board: Board, cam: TrueCamera, R_v, t_v, margin: float) -> np.ndarr
 
 def make_ideal_rig(board: Board, cameras: list[TrueCamera], *, n_views: int = 20, seed: int = 0,
                    z_range=(550.0, 1100.0), spread=(0.25, 0.2), min_seen: int = 1,
-                   with_depth: bool = True, background_mm: float = 3000.0) -> tuple[list[RigView], IdealRig]:
+                   with_depth: bool = True, background_mm: float = 3000.0,
+                   confidence: tuple[float, float] | None = None) -> tuple[list[RigView], IdealRig]:
     """``n_views`` views of ``board``, posed in the reference (first) camera's frame over
     ``spread`` x z laterally (a list of (x, y) spreads: view i draws from the i-th, cyclically);
-    each seen by every camera whose image holds the whole board (at least ``min_seen``)."""
+    each seen by every camera whose image holds the whole board (at least ``min_seen``).
+    confidence : (lo, hi): every ToF pixel gets a confidence c uniform in lo..hi and depth
+    noise sigma / c (heteroscedastic, as a raw-ToF decoder reports it), and the view its
+    confidence map."""
     rng = np.random.default_rng(seed)
     spreads = [spread] if np.ndim(spread) == 1 else list(spread)
     rig = IdealRig(list(cameras))
@@ -125,8 +129,15 @@ def make_ideal_rig(board: Board, cameras: list[TrueCamera], *, n_views: int = 20
                 if c.kind == "tof" and c.name in seen:
                     R_cb = c.R_ref_cam.T @ R_v
                     t_cb = c.R_ref_cam.T @ (t_v - c.t_ref_cam_mm)
-                    v.depth[c.name] = render_depth(board, c.model, R_cb, t_cb, c.depth_params, c.depth_kind,
-                                                   c.sigma_depth_mm, rng, background_mm)
+                    if confidence is None:
+                        v.depth[c.name] = render_depth(board, c.model, R_cb, t_cb, c.depth_params, c.depth_kind,
+                                                       c.sigma_depth_mm, rng, background_mm)
+                    else:
+                        d = render_depth(board, c.model, R_cb, t_cb, c.depth_params, c.depth_kind, 0.0, rng,
+                                         background_mm)
+                        conf = rng.uniform(*confidence, d.shape)
+                        v.depth[c.name] = d + rng.normal(0.0, 1.0, d.shape) * c.sigma_depth_mm / conf
+                        v.confidence[c.name] = conf
         views.append(v)
         rig.poses.append((R_v, t_v))
         rig.seen.append(sorted(seen))

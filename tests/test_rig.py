@@ -15,7 +15,7 @@ from tofcal.errors import InputError, SolveError
 from tofcal.geometry import rotation_angle_deg
 from tofcal.solve import _rig_problem as P
 from tofcal.depth_model import get_model, max_abs_error
-from tofcal.solve.rig import RigCamera, RigOptions, calibrate_rig
+from tofcal.solve.rig import RigCamera, RigOptions, RigView, calibrate_rig
 
 BOARD = Board.parse("checkerboard:9x6:40")
 
@@ -196,3 +196,28 @@ def test_spanning_tree_ties_are_broken_the_same_way_every_run():
     outs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                            env={"PYTHONHASHSEED": str(h), "PATH": ""}).stdout for h in range(4)}
     assert len(outs) == 1, outs
+
+
+def test_confidence_maps_weight_the_depth_samples():
+    """Issue 15: a ToF camera's per-pixel confidence (noise sigma / c) weights its depth
+    samples (and drops those below 0.5). Over seeds, the depth correction and the ToF pose
+    come out at least as accurate as from the same depth without the maps, and the solve says
+    it used them."""
+    m = get_model("scale_offset")
+    err = {True: [], False: []}
+    for seed in range(3):
+        views, rig = make_ideal_rig(BOARD, robot_rig(), n_views=12, seed=seed, spread=(0.3, 0.25),
+                                    confidence=(0.15, 1.0))
+        tof = rig.cam("tof")
+        for use in (True, False):
+            vs = views if use else [RigView(v.view, v.points, v.depth, v.depth_unit_mm) for v in views]
+            res = calibrate_rig(vs, BOARD, rig.rig_cameras())
+            fit = res.depth["tof"]
+            assert any("weighted by their confidence maps" in w for w in res.warnings) == use
+            err[use].append((max_abs_error(fit.model, fit.params, m, np.array(tof.depth_params), lo_mm=550, hi_mm=1100),
+                             _ext_err(res, rig, "tof")[0], *fit.std))
+    with_w, without = np.array(err[True]), np.array(err[False])
+    rms = lambda a: np.sqrt(np.mean(a ** 2, axis=0))  # noqa: E731
+    assert np.all(rms(with_w)[:2] <= rms(without)[:2]), (rms(with_w), rms(without))
+    # and the information argument, seed-free: the weighted solve predicts smaller errors
+    assert np.all(with_w[:, 2:] < without[:, 2:]), (with_w[:, 2:], without[:, 2:])

@@ -108,3 +108,29 @@ def test_bad_camera_declarations_are_one_line_errors(pair_set, tmp_path, run_cli
     code, _, err = run_cli("calibrate", "rig", root, "--board", BOARD, "-o", tmp_path / "out.json")
     assert code == 1 and message in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out.json").exists()
+
+
+def test_tof_depth_output_weights_the_stereo_solve(tmp_path, run_cli):
+    """Issue 15 end to end: raw frames -> tof-depth (depth, amplitude, confidence) -> a set
+    with the colour images -> calibrate stereo weights its depth samples by the confidence
+    maps and says so; without them the same set solves unweighted."""
+    raw = tmp_path / "raw_set"
+    code, _, err = run_cli("synth", raw, "--board", BOARD, "--views", "5", "--seed", "4", "--rgb-size", "640x480",
+                           "--tof-size", "160x120", "--raw", "--depth-kind", "radial")
+    assert code == 0, err
+    out = tmp_path / "tofd"
+    code, _, err = run_cli("tof-depth", raw, "-o", out)
+    assert code == 0, err
+    assert sorted(p.name for p in (out / "confidence").iterdir()) == sorted(p.name for p in (out / "depth").iterdir())
+    shutil.copytree(raw / "rgb", out / "rgb")
+    code, _, err = run_cli("calibrate", "stereo", out, "--board", BOARD, "-o", tmp_path / "w.json")
+    assert code == 0, err
+    assert "weighted by their confidence maps" in err
+    # registration gates the ToF depth by the same maps, and says so
+    code, _, err = run_cli("register", tmp_path / "w.json", out, "-o", tmp_path / "reg")
+    assert code == 0, err
+    assert "gated by its confidence maps" in err
+    shutil.rmtree(out / "confidence")
+    code, _, err = run_cli("calibrate", "stereo", out, "--board", BOARD, "-o", tmp_path / "u.json")
+    assert code == 0, err
+    assert "weighted by their confidence maps" not in err

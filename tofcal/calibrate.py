@@ -266,7 +266,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
             if d is not None and d.found:
                 rv.points[c.name] = (np.asarray(d.ids, int), np.asarray(d.points_px, float).reshape(-1, 2))
             if c.kind == "tof" and use_depth and v.path(c.streams["depth"]) is not None:
-                from .capture import read_depth
+                from .capture import confidence_path_for, read_depth
 
                 p = v.path(c.streams["depth"])
                 shape = read_depth(p, unit_mm=cs.config.depth_unit_mm).shape
@@ -275,6 +275,9 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
                     raise InputError(f"{p}: depth map is {shape[1]}x{shape[0]}, the {c.name} camera's images are "
                                      f"{w}x{h}; remove it or pass --exclude {v.stem}")
                 rv.depth[c.name] = str(p)
+                conf = confidence_path_for(p)
+                if conf.is_file():
+                    rv.confidence[c.name] = str(conf)
         views.append(rv)
 
     cameras = []

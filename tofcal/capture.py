@@ -433,6 +433,27 @@ def read_depth(path: str | os.PathLike, *, unit_mm: float = 1.0) -> np.ndarray:
     return d
 
 
+def confidence_path_for(depth_path: str | os.PathLike) -> Path:
+    """Where the per-pixel confidence of a depth map lives (``tofcal tof-depth`` writes it):
+    ``SET/confidence/<stem>.png`` beside ``SET/depth/``, or ``<folder>_confidence/`` beside
+    another depth folder. The file may not exist."""
+    p = Path(depth_path)
+    folder = "confidence" if p.parent.name == "depth" else f"{p.parent.name}_confidence"
+    return p.parent.parent / folder / f"{p.stem}.png"
+
+
+def read_confidence(path: str | os.PathLike) -> np.ndarray:
+    """A confidence map as float64 in [0, 1] (uint16: 65535 = 1.0; uint8: 255 = 1.0; float as is)."""
+    img = read_image(path)
+    if img.ndim != 2:
+        raise InputError(f"{path}: a confidence map must be single-channel, got {img.shape[2]} channels")
+    scale = {np.dtype(np.uint16): 65535.0, np.dtype(np.uint8): 255.0}.get(img.dtype, 1.0)
+    c = img.astype(np.float64) / scale
+    if not np.all(np.isfinite(c)) or c.min() < 0 or c.max() > 1 + 1e-9:
+        raise InputError(f"{path}: confidence values must be in [0, 1]")
+    return c
+
+
 def image_size_of(img: np.ndarray) -> tuple[int, int]:
     """(width, height) of an image array."""
     return (int(img.shape[1]), int(img.shape[0]))

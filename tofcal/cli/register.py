@@ -68,6 +68,8 @@ def register_cli(calib, capture_set, *, output, to=None, tof=None, cloud=False, 
     wall_s = time.perf_counter() - t0
     for m in job.warnings:
         warn(m)
+    for m in job.notes:
+        info(m)
     summary = {"camera": job.camera, "tof": job.tof, "views": job.views,
                "mean_coverage": float(sum(v["coverage"] for v in job.views) / len(job.views))}
     report = {"schema": "tofcal.register", "schema_version": 1, **summary,

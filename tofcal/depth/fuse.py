@@ -645,9 +645,9 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
     ``on_view(FusedView)`` gets each view in stem order (the CLI writes the files there).
     InputError for a calibration without the cameras, a set without their streams, an image or
     depth map whose size is not the calibration's (each names the file)."""
-    from ..capture import CaptureSet, load_capture_set, read_depth, read_image
+    from ..capture import CaptureSet, load_capture_set, read_image
     from ..formats.results import read_results
-    from .register import RegisterOptions, Registration, depth_png, register_depth
+    from .register import RegisterOptions, Registration, depth_png, read_tof_depth, register_depth
 
     source = source or "calibration"
     if not isinstance(calib, dict):
@@ -674,9 +674,13 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
     job = FuseJob(reg.camera, pair.right if pair else None, reg.tof, [])
     ropts = options.register or RegisterOptions()
     w, h = reg.camera_model.image_size
+    low: list[int] = []
     for view in views:
         dpath = view.path(depth_stream)
-        r = register_depth(reg, read_depth(dpath, unit_mm=cs.config.depth_unit_mm), options=ropts, source=str(dpath))
+        depth, n_low = read_tof_depth(dpath, unit_mm=cs.config.depth_unit_mm)
+        if n_low is not None:
+            low.append(n_low)
+        r = register_depth(reg, depth, options=ropts, source=str(dpath))
         imgs = []
         for stream, m in ((left_stream, reg.camera_model), (right_stream, pair.right_model if pair else None)):
             if stream is None:
@@ -702,4 +706,7 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
         job.views.append(stats)
         if on_view is not None:
             on_view(fv)
+    if low:
+        job.warnings.append(f"ToF depth gated by its confidence maps: {sum(low)} pixels below "
+                            f"confidence 0.5 left out in {len(low)} view(s)")
     return job

@@ -412,6 +412,30 @@ class RegisterJob:
     warnings: list[str] = field(default_factory=list)
 
 
+#: depth pixels whose confidence map (``tofcal tof-depth``) is below this are left out
+MIN_CONFIDENCE = 0.5
+
+
+def read_tof_depth(path: str | os.PathLike, *, unit_mm: float = 1.0,
+                   min_confidence: float = MIN_CONFIDENCE) -> tuple[np.ndarray, int | None]:
+    """A ToF depth map (mm, NaN invalid) with the pixels its confidence map rates below
+    ``min_confidence`` made invalid; returns (depth, how many were, or None without a
+    confidence map beside it: tofcal.capture.confidence_path_for)."""
+    from ..capture import confidence_path_for, read_confidence, read_depth
+
+    d = read_depth(path, unit_mm=unit_mm)
+    cpath = confidence_path_for(path)
+    if not cpath.is_file():
+        return d, None
+    c = read_confidence(cpath)
+    if c.shape != d.shape:
+        raise InputError(f"{cpath}: confidence map is {c.shape[1]}x{c.shape[0]}, the depth map {path} "
+                         f"{d.shape[1]}x{d.shape[0]}")
+    low = np.isfinite(d) & ~(c >= min_confidence)
+    d[low] = np.nan
+    return d, int(low.sum())
+
+
 def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
                  options: RegisterJobOptions = RegisterJobOptions(), *,
                  on_view: Callable[[RegisteredView], None] | None = None,
@@ -427,7 +451,7 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
     """
     import cv2
 
-    from ..capture import CaptureSet, load_capture_set, read_depth, read_image
+    from ..capture import CaptureSet, load_capture_set, read_image
     from ..formats.results import read_results
 
     source = source or "calibration"
@@ -459,10 +483,13 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
 
     def one(view) -> RegisteredView:
         dpath = view.path(depth_stream)
-        r = register_depth(reg, read_depth(dpath, unit_mm=unit), options=opts, source=str(dpath))
+        depth, n_low = read_tof_depth(dpath, unit_mm=unit)
+        r = register_depth(reg, depth, options=opts, source=str(dpath))
         stats = {"view": view.stem, "coverage": r.coverage, "pixels": int(np.isfinite(r.depth_mm).sum()),
                  "tof_valid": int(len(r.point_index)), "tof_edge": int(r.edge.sum()),
                  "skipped_footprints": r.n_skipped}
+        if n_low is not None:
+            stats["tof_low_confidence"] = n_low
         ply = overlay = None
         ipath = view.path(image_stream) if image_stream else None
         img = None
@@ -501,4 +528,8 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
     finally:
         if jobs > 1:
             pool.shutdown(wait=True, cancel_futures=True)
+    low = [v["tof_low_confidence"] for v in job.views if "tof_low_confidence" in v]
+    if low:
+        job.notes.append(f"ToF depth gated by its confidence maps: {sum(low)} pixels below {MIN_CONFIDENCE} left out "
+                         f"in {len(low)} view(s)")
     return job

@@ -210,10 +210,12 @@ class DepthObs:
     vi: np.ndarray
     depth_kind: str
     model: DepthCorrection
+    w: np.ndarray | None = None  # (M,) per-sample weights (a confidence map), None = 1
     _rays: dict = field(default_factory=dict, repr=False, compare=False)
 
     def keep(self, mask: np.ndarray) -> "DepthObs":
-        return DepthObs(self.pix[mask], self.meas[mask], self.vi[mask], self.depth_kind, self.model)
+        return DepthObs(self.pix[mask], self.meas[mask], self.vi[mask], self.depth_kind, self.model,
+                        None if self.w is None else self.w[mask])
 
     def undistorted(self, intr: np.ndarray, idx: np.ndarray, lens_model: str) -> np.ndarray:
         """Undistorted normalized coordinates (len(idx), 2) of the samples ``idx`` with the
@@ -276,13 +278,16 @@ def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.einsum("mij,mj->mi", R, X)
 
 
-def point_weights(w: dict[str, Any], data: Data, n_views: int) -> dict[str, np.ndarray]:
-    """Per-observation weights {block key: (M,)} from per-block weights (a scalar or (V,))."""
+def point_weights(w: dict[str, Any], data: Data, n_views: int, *, samples: bool = True) -> dict[str, np.ndarray]:
+    """Per-observation weights {block key: (M,)} from per-block weights (a scalar or (V,)),
+    times each depth sample's own weight (its confidence) unless ``samples`` is False."""
     out = {}
     for key, kind, ci in data.blocks():
-        vi = data.block_obs(kind, ci).vi
+        o = data.block_obs(kind, ci)
         wv = np.broadcast_to(np.asarray(w[key], float), (max(n_views, 1),))
-        out[key] = wv[vi] if len(vi) else np.zeros(0)
+        out[key] = wv[o.vi] if len(o.vi) else np.zeros(0)
+        if samples and kind == "depth" and o.w is not None and len(o.vi):
+            out[key] = out[key] * o.w
     return out
 
 
@@ -395,7 +400,7 @@ def _depth_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, wv
     z = s / q
     L = np.linalg.norm(ray, axis=1) if o.depth_kind == "radial" else np.ones(len(z))
     pred, dm_dp, dm_dt = o.model.jacobian_measured_from_true(st.dm[ci], z * L)
-    wd = wv[vi]
+    wd = wv[vi] if o.w is None else wv[vi] * o.w[idx]
     r = wd * (pred - o.meas[idx])
     rows = row0 + idx
     if not jac:

@@ -31,7 +31,10 @@ class DepthSamples:
 
     pixels_px : (N, 2) float ToF pixel centres; measured_mm : (N,) reported depth, mm.
     plane : RANSAC plane of the back-projected (uncorrected) points in the ToF frame.
-    counts : pixels in the region, valid ones, plane inliers, samples kept.
+    counts : pixels in the region, valid ones, plane inliers, samples kept (and, with a
+    confidence map, those dropped below ``min_confidence``).
+    confidence : (N,) per-sample confidence in [0, 1] (the solve's per-sample weights), or
+    None without a confidence map.
     """
 
     view: str
@@ -39,6 +42,7 @@ class DepthSamples:
     measured_mm: np.ndarray
     plane: PlaneFit | None
     counts: dict[str, int] = field(default_factory=dict)
+    confidence: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -98,7 +102,8 @@ def extract_depth_samples(depth_mm: np.ndarray, board: Board, camera: CameraMode
                           R_tof_board: np.ndarray, t_tof_board_mm: np.ndarray, *,
                           depth_kind: str, view: str = "", max_samples: int = DEFAULT_SAMPLES,
                           erode_px: float = 2.0, ransac_threshold_mm: float = 15.0,
-                          min_pixels: int = 50, rng: np.random.Generator | None = None
+                          min_pixels: int = 50, rng: np.random.Generator | None = None,
+                          confidence: np.ndarray | None = None, min_confidence: float = 0.5
                           ) -> DepthSamples:
     """Board-region depth samples of one view (see the module docstring).
 
@@ -107,6 +112,8 @@ def extract_depth_samples(depth_mm: np.ndarray, board: Board, camera: CameraMode
     Returns samples with ``n == 0`` when fewer than ``min_pixels`` valid pixels lie in the
     region (``plane`` None) or fewer than ``min_pixels`` are plane inliers; ``counts`` says
     how many pixels each stage kept.
+    confidence : (h, w) per-pixel confidence in [0, 1] (``tofcal tof-depth``): pixels below
+    ``min_confidence`` are left out and each sample keeps its confidence as its weight.
     """
     d = np.asarray(depth_mm, float)
     w, h = camera.image_size
@@ -116,6 +123,15 @@ def extract_depth_samples(depth_mm: np.ndarray, board: Board, camera: CameraMode
     region = board_region_mask(board, camera, R_tof_board, t_tof_board_mm, erode_px=erode_px)
     valid = region & np.isfinite(d) & (d > 0)
     counts = {"region": int(region.sum()), "valid": int(valid.sum()), "inliers": 0, "used": 0}
+    if confidence is not None:
+        conf = np.asarray(confidence, float)
+        if conf.shape != d.shape:
+            raise InputError(f"view {view}: confidence map is {conf.shape[1]}x{conf.shape[0]}, the depth map "
+                             f"{d.shape[1]}x{d.shape[0]}")
+        low = valid & ~(conf >= min_confidence)
+        counts["low_confidence"] = int(low.sum())
+        valid &= ~low
+        counts["valid"] = int(valid.sum())
     empty = DepthSamples(view, np.zeros((0, 2)), np.zeros(0), None, counts)
     if counts["valid"] < max(min_pixels, 3):
         return empty
@@ -132,4 +148,5 @@ def extract_depth_samples(depth_mm: np.ndarray, board: Board, camera: CameraMode
     if max_samples and len(idx) > max_samples:
         idx = np.sort(rng.choice(idx, max_samples, replace=False))
     counts["used"] = int(len(idx))
-    return DepthSamples(view, pix[idx], meas[idx], plane, counts)
+    w = None if confidence is None else conf[v[idx], u[idx]]
+    return DepthSamples(view, pix[idx], meas[idx], plane, counts, w)

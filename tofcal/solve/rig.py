@@ -54,6 +54,7 @@ class RigView:
     points: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     depth: dict[str, Any] = field(default_factory=dict)
     depth_unit_mm: float = 1.0
+    confidence: dict[str, Any] = field(default_factory=dict)
 
     def n(self, camera: str) -> int:
         p = self.points.get(camera)
@@ -70,6 +71,15 @@ class RigView:
         from ..capture import read_depth
 
         return read_depth(d, unit_mm=self.depth_unit_mm)
+
+    def confidence_map(self, camera: str) -> np.ndarray | None:
+        """(h, w) confidence in [0, 1]: the array given, read from its path, or None."""
+        c = self.confidence.get(camera)
+        if c is None or isinstance(c, np.ndarray):
+            return c
+        from ..capture import read_confidence
+
+        return read_confidence(c)
 
 
 @dataclass(frozen=True)
@@ -619,7 +629,7 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
             t_cb = st.R_ref_cam[ci].T @ (st.t_ref_board_mm[i] - st.t_ref_cam_mm[ci])
             samples[cam][v.view] = extract_depth_samples(
                 v.depth_map(cam), board, model_c, R_cb, t_cb, depth_kind=by_name[cam].depth_kind, view=v.view,
-                max_samples=opt.depth_samples, erode_px=erode_px, rng=rng)
+                max_samples=opt.depth_samples, erode_px=erode_px, rng=rng, confidence=v.confidence_map(cam))
 
     for cam in models:
         if not use_depth[cam]:
@@ -671,18 +681,24 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         if c.kind != "tof" or not use_depth[c.name]:
             depth_obs.append(None)
             continue
-        pix, meas, vi = [], [], []
+        pix, meas, vi, wts = [], [], [], []
         for i, v in enumerate(used):
             s = samples[c.name].get(v.view)
             if s is not None and s.n:
                 pix.append(s.pixels_px)
                 meas.append(s.measured_mm)
                 vi.append(np.full(s.n, i))
+                wts.append(np.ones(s.n) if s.confidence is None else s.confidence)
         if not vi:
             raise SolveError("no view has usable depth pixels on the board (check the depth maps, the "
                              "depth unit and the board spec)")
+        weighted = any(samples[c.name][k].confidence is not None for k in samples[c.name])
         depth_obs.append(P.DepthObs(np.concatenate(pix), np.concatenate(meas), np.concatenate(vi),
-                                    c.depth_kind, models[c.name]))
+                                    c.depth_kind, models[c.name], np.concatenate(wts) if weighted else None))
+        if weighted:
+            low = sum(s.counts.get("low_confidence", 0) for s in samples[c.name].values())
+            warnings.append(f"{by_name[c.name].tag}: depth samples weighted by their confidence maps "
+                            f"({low} board pixels below confidence 0.5 left out)")
     data = P.Data(names, [c.lens_model for c in cams], [stack(c) for c in names], depth_obs)
 
     # --- free parameters -----------------------------------------------------------------------------
@@ -894,7 +910,7 @@ def _reject_outliers(st, data: P.Data, lay: P.Layout, w, r, new, opt: RigOptions
         if o is None or key not in new:
             continue
         a = offs[key]
-        rd = r[a:a + len(o.vi)] / pw[key]
+        rd = r[a:a + len(o.vi)] / P.point_weights(w, data, V, samples=False)[key]  # x the sample's weight
         keep = np.abs(rd) <= opt.outlier_sigma * new[key][1][o.vi]
         if not keep.all():
             n_outliers[cam] += int((~keep).sum())
@@ -927,12 +943,14 @@ def block_sigmas(r: np.ndarray, h: np.ndarray, data: P.Data, w: dict[str, Any], 
                  per_view: bool = True, prior_dof: float = 30.0) -> dict[str, tuple[float, np.ndarray]]:
     """Noise sigma per block from the residuals, corrected by the leverages (hat diagonal).
 
-    r : (m,) weighted residuals, h : (m,) their leverages (evaluate's row order).
+    r : (m,) weighted residuals, h : (m,) their leverages (evaluate's row order). Depth
+    samples with their own weights (a confidence map) count as residual x weight: the sigma
+    is that of a sample of weight 1.
     Returns {block key: (pooled sigma, (V,) per-view sigma)}. A view's sigma is shrunk
     towards the pooled one with the weight of ``prior_dof`` degrees of freedom (a view with
     few points keeps about the pooled value); ``per_view=False`` gives every view the pooled.
     """
-    pw = P.point_weights(w, data, n_views)
+    pw = P.point_weights(w, data, n_views, samples=False)
     offs = data.offsets()
     out: dict[str, tuple[float, np.ndarray]] = {}
     for (key, kind, ci), n in zip(data.blocks(), data.n_rows):

@@ -45,6 +45,7 @@ class StereoView:
     depth_mm: np.ndarray | None = None
     depth_path: str | None = None
     depth_unit_mm: float = 1.0
+    confidence_path: str | None = None  # the depth map's confidence (tofcal tof-depth), if any
 
     def n(self, camera: str) -> int:
         ids = self.rgb_ids if camera == "rgb" else self.tof_ids
@@ -73,7 +74,7 @@ def stereo_views(capture_set, detections, *, use_depth: bool, exclude=()):
     detections report (None when no view has one; the ToF size falls back to the depth
     maps'), and {depth path: (h, w)} so the caller can check them against the ToF size.
     """
-    from ..capture import read_depth
+    from ..capture import confidence_path_for, read_depth
 
     views: list[StereoView] = []
     rgb_size = tof_size = None
@@ -93,6 +94,9 @@ def stereo_views(capture_set, detections, *, use_depth: bool, exclude=()):
         if use_depth and v.depth is not None:
             shape = read_depth(v.depth, unit_mm=capture_set.config.depth_unit_mm).shape
             sv.depth_path, sv.depth_unit_mm = str(v.depth), float(capture_set.config.depth_unit_mm)
+            conf = confidence_path_for(v.depth)
+            if conf.is_file():
+                sv.confidence_path = str(conf)
             tof_size = tof_size or (shape[1], shape[0])
             depth_shapes[v.depth] = shape
         views.append(sv)
@@ -176,7 +180,8 @@ def _rig_view(v: StereoView) -> RigView:
         depth["tof"] = v.depth_mm
     elif v.depth_path is not None:
         depth["tof"] = v.depth_path
-    return RigView(v.view, pts, depth, v.depth_unit_mm)
+    conf = {"tof": v.confidence_path} if v.confidence_path is not None and depth else {}
+    return RigView(v.view, pts, depth, v.depth_unit_mm, conf)
 
 
 #: block keys of the stereo problem -> the rig's
