@@ -46,6 +46,11 @@ PLANS: dict[str, dict[str, Any]] = {
         # 1000x750, ultra-wide (fisheye) 500x375, ToF 160x120 (the library scales every camera)
         "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0, 1, 2], "n_views": 20},
                 {"rig": "phone", "scale": 0.25, "seeds": [0], "n_views": 20}],
+        # issues 13 and 15 (bench/depth.py): synth --raw pair sets (ToF 320x240, RGB 640x480: only the
+        # ToF is used), synth --scene --rig robot at full size (1280x960 colour, 176x144 ToF)
+        "depth": {"raw": {"seeds": [0, 1, 2], "n_views": 6, "tof_size": (320, 240), "rgb_size": (640, 480)},
+                  "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
+                  "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -57,6 +62,9 @@ PLANS: dict[str, dict[str, Any]] = {
         "memory": {"with_detections": [4, 8], "full_run": []},
         "realdata": ["bouguet-calib-example"],
         "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0], "n_views": 8}],
+        "depth": {"raw": {"seeds": [0], "n_views": 2, "tof_size": (160, 120), "rgb_size": (320, 240)},
+                  "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
+                  "speed": {"size": (640, 480), "repeats": 3}, "repeats": 2},
     },
 }
 
@@ -84,8 +92,9 @@ def plan_configs(plan: dict[str, Any]) -> dict[str, list]:
 
 
 def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
-        plan: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run the ``sections`` of ``plan`` (default PLANS[mode]); work files go to ``out_dir``.
+        plan: dict[str, Any] | None = None, figures_dir: Path | None = None) -> dict[str, Any]:
+    """Run the ``sections`` of ``plan`` (default PLANS[mode]); work files go to ``out_dir``,
+    figures referenced from RESULTS.md (depth_confidence.png) to ``figures_dir`` (default ``out_dir``).
 
     Returns the results dict that main() writes to results.json and renders as RESULTS.md.
     """
@@ -165,6 +174,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "rig"):
             results["rig"] = rig.run_rig(plan["rig"], work=work / "rig", jobs=jobs)
 
+    if "depth" in sections and plan.get("depth"):
+        from bench import depth
+
+        with timed(sec_t, "depth"):
+            results["depth"] = depth.run_depth(plan["depth"], jobs=jobs, figures_dir=figures_dir or out_dir)
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -237,10 +252,16 @@ def _dry_run(plan: dict[str, Any]) -> int:
     for c in plan_rig_configs(plan.get("rig")):
         state = "cached" if _complete(rig_set_dir(c)) else "to render"
         print(f"{'rig':10s} {rig_set_name(c)}  {c.synth.n_views:3d} views  {state}")
+    from bench.depth import _cached, depth_set_dir, plan_depth_configs
+
+    for kind, cs in plan_depth_configs(plan.get("depth")).items():
+        for c in cs:
+            d = depth_set_dir(kind, c)
+            print(f"{'depth':10s} {d.parent.name}  {'cached' if _cached(kind, d) else 'to render'}")
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -266,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         out_dir = OUT_DIR / "partial"  # a partial run never replaces the committed results
     out_dir.mkdir(parents=True, exist_ok=True)
     work_root = out_dir if out_dir != REPO / "bench" else OUT_DIR / "full"
-    results = run(mode, out_dir=work_root, jobs=a.jobs, sections=sections)
+    results = run(mode, out_dir=work_root, jobs=a.jobs, sections=sections, figures_dir=out_dir)
     from bench.markdown import render
 
     from tofcal.formats.results import write_text_atomic
