@@ -1,4 +1,4 @@
-"""The goals of issues 3, 4, 7 and 12, each checked against the numbers of one run.
+"""The goals of issues 3, 4, 7, 12, 13 and 15, each checked against the numbers of one run.
 
 :func:`evaluate` returns one row per goal: what it asks, the issue, the measured value,
 the target and pass / fail (None = not measured in this run, with the reason). Nothing
@@ -164,6 +164,69 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      (lambda x: x <= limit * 1.1 + 0.05) if limit else None, fmt="{:.2f} MiB",
                      note=f"one decoded RGB image is {held.get('rgb_image_u8', 0):.1f} MiB" if held else ""))
     rows += rig_goals(results)
+    rows += depth_goals(results)
+    return rows
+
+
+# --- issues 13 and 15: the depth jobs ----------------------------------------------------------------
+
+def _mean(s: dict[str, Any] | None) -> float | None:
+    return s.get("mean") if s else None
+
+
+def depth_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 15 on the raw sets (pooled pixels of every shot) and issue 13 on the scene sets
+    (means over frames): registration against the truth, the guided fusion against the recipe."""
+    d = results.get("depth") or {}
+    plan = (results.get("plan") or {}).get("depth")
+    why = "depth section not in this run's plan" if not plan else "depth section not run"
+    rows: list[dict[str, Any]] = []
+    raw = d.get("raw") or {}
+    p = (raw.get("pooled") or {}).get("tofcal")
+    b = (raw.get("pooled") or {}).get("baseline") or {}
+    note = (f"{raw.get('n_shots')} synth --raw shots {'x'.join(map(str, raw.get('shot_size', [])))}, "
+            f"seeds {', '.join(raw.get('per_seed', {}))}, pooled pixels" if p else why)
+    g = lambda k: p.get(k) if p else None  # noqa: E731
+    rows.append(_row("raw ToF: wrong wraps among pixels with confidence > 0.5", "15", g("wrong_hi"), "<= 0.1 %",
+                     lambda x: x <= 1e-3, fmt="{:.3%}",
+                     note=note + (f"; all pixels {g('wrong_all'):.3%}; nearest-integer baseline "
+                                  f"{b.get('wrong_hi', 0):.3%} at its confidence > 0.5" if p else "")))
+    rows.append(_row("raw ToF: non-mixed pixels with confidence > 0.5", "15", g("clean_hi"), ">= 80 %",
+                     lambda x: x >= 0.8, fmt="{:.1%}", note=note))
+    rows.append(_row("raw ToF: depth error / 100 MHz noise limit (RMS, clean, conf > 0.5, right wrap)", "15",
+                     g("noise_ratio"), "<= 1.3", lambda x: x <= 1.3, fmt="{:.2f}",
+                     note=note + (f"; limit from the injected noise, median {g('median_limit_mm'):.1f} mm; "
+                                  f"baseline {_fmt(b.get('noise_ratio'))}" if p else "")))
+    rows.append(_row("raw ToF: Spearman rank correlation of the absolute error with confidence", "15", g("spearman"),
+                     "<= -0.4", lambda x: x <= -0.4, fmt="{:.2f}",
+                     note=note + (f"; baseline (amplitude confidence) {_fmt(b.get('spearman'))}" if p else "")))
+    agg = (d.get("scenes") or {}).get("aggregate") or {}
+    reg, fu = agg.get("register") or {}, agg.get("fuse") or {}
+    n = agg.get("n_frames")
+    note = (f"{n} robot scene frame(s) {'x'.join(map(str, (agg.get('sizes') or {}).get('left', [])))}, mean over "
+            "frames" if agg else why)
+    rows.append(_row("register: median absolute error / median ToF noise sigma (pixels both cameras see)", "13",
+                     _mean(reg.get("noise_ratio")), "<= 1.5", lambda x: x <= 1.5, fmt="{:.2f}",
+                     note=note + (f"; median absolute error {_fmt(_mean(reg['tofcal']['median_err_mm']))} mm, noise "
+                                  f"{_fmt(_mean(reg['noise_sigma_mm']))} mm; cv2.registerDepth "
+                                  f"{_fmt(_mean(reg['cv2']['median_err_mm']))} mm" if reg else "")))
+    rows.append(_row("register: registered pixels > 50 mm off (wrong surface)", "13",
+                     _mean((reg.get("tofcal") or {}).get("wrong_surface")), "< 0.5 %", lambda x: x < 0.005,
+                     fmt="{:.3%}", note=note + (f"; cv2.registerDepth {_mean(reg['cv2']['wrong_surface']):.2%}"
+                                                if reg else "")))
+    gd = ((fu.get("guided") or {}).get("stages") or {}).get("guided") or {}
+    rc_final = (fu.get("recipe") or {}).get("final_stage")
+    rc = ((fu.get("recipe") or {}).get("stages") or {}).get(rc_final) or {}
+    for key, what in (("mae_mm", "overall"), ("edge_mae_mm", "within 3 px of true depth edges")):
+        bad = "edge_bad" if key.startswith("edge") else "bad"
+        v = ratio(_mean(gd.get(key)), _mean(rc.get(key))) if gd and rc else None
+        rows.append(_row(f"fuse: guided (default) / recipe MAE, {what}", "13", v, "< 1", lambda x: x < 1.0,
+                         fmt="{:.2f}", note=note + (f"; guided {_fmt(_mean(gd[key]))} mm, recipe "
+                                                    f"{_fmt(_mean(rc[key]))} mm; > 1 % off: guided "
+                                                    f"{_mean(gd[bad]):.1%}, recipe {_mean(rc[bad]):.1%}"
+                                                    if v is not None else "")))
+    rows.append(_row("fuse: guided (default) coverage of the colour image", "13", _mean(gd.get("coverage")),
+                     ">= 99 %", lambda x: x >= 0.99, fmt="{:.1%}", note=note))
     return rows
 
 

@@ -90,6 +90,8 @@ def render(results: dict[str, Any]) -> str:
         L += _memory(results["memory"])
     if results.get("rig"):
         L += _rig(results, goals)
+    if results.get("depth"):
+        L += _depth(results, goals)
     if results.get("realdata"):
         L += _realdata(results["realdata"])
     return "\n".join(L).rstrip() + "\n"
@@ -437,3 +439,113 @@ def _rig(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
         L += _table(["goal", "measured", "target", "verdict", "note"],
                     [[g["goal"], g["measured_text"], g["target"], _verdict(g["pass"]), g["note"]] for g in rg_goals])
     return L
+
+
+def _pct(x: Any, fmt: str = "{:.2%}") -> str:
+    return _f(x, fmt)
+
+
+def _depth(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
+    from .depth import SIGMA_A
+
+    d = results["depth"]
+    syn = d.get("synth", {})
+    L = ["## Depth jobs (issues 13, 15)", "",
+         f"Rendering: {len(syn.get('rendered', []))} set(s) rendered now ({_f(syn.get('seconds'), '{:.0f}')} s), "
+         "the rest cached. Times are best of the plan's repeats in this run; the ratios compare the two "
+         "methods on the same frames.", ""]
+    raw = d.get("raw") or {}
+    if raw.get("pooled"):
+        spec = raw.get("spec") or {}
+        L += ["### Raw ToF to depth (issue 15)", "",
+              f"`tofcal synth --raw` pair sets ({raw['n_shots']} shots of 8 frames, ToF "
+              f"{'x'.join(map(str, raw['shot_size']))}, {', '.join(f'{x:g}' for x in spec.get('frequencies_mhz', []))} "
+              "MHz, a wall beyond the 100 MHz range), decoded by `tofcal.depth.tof.tof_depth` (default options, the "
+              "set's frequencies and phase offsets) and by a plain numpy nearest-integer unwrap "
+              "(`bench.depth.baseline_unwrap`: the 100 MHz wrap count that puts it nearest the 20 MHz distance; "
+              f"its confidence is the issue's amplitude cue alone, A / (A + {SIGMA_A:g}) of the 100 MHz amplitude). "
+              "Error = decoded radial distance - `measured_from_true(truth)`; wrong wrap = |error| > half the "
+              "100 MHz range; noise limit = c sigma_Q / (sqrt(2) A) / (4 pi f) at 100 MHz with sigma_Q^2 = "
+              "shot gain x B + read^2 of the injected noise and the true A, B (the same frames rendered without "
+              "noise); ratio = RMS of error / limit over non-mixed pixels with confidence > 0.5 and a right wrap; "
+              "Spearman over pixels with depth. Pooled over every pixel of every shot; per seed below.", ""]
+        rows = []
+        for m, name in (("tofcal", "tofcal.depth.tof"), ("baseline", "nearest-integer unwrap")):
+            e = raw["pooled"][m]
+            rows.append([name, _pct(e["valid"], "{:.1%}"), _pct(e["wrong_all"], "{:.3%}"),
+                         _pct(e["wrong_hi"], "{:.3%}"), _pct(e["clean_hi"], "{:.1%}"), _f(e["noise_ratio"], "{:.2f}"),
+                         _f(e["median_limit_mm"], "{:.1f}"), _f(e["spearman"], "{:.2f}"),
+                         _ms(raw["time_per_shot_s"][m], "{:.4f}")])
+        L += _table(["method", "with depth", "wrong wraps, all", "wrong wraps, conf > 0.5", "non-mixed conf > 0.5",
+                     "error / noise limit", "limit (mm, median)", "Spearman", "time per shot (s)"], rows)
+        L += [f"Time per shot, tofcal / baseline on the same frames: {_ms(raw.get('time_ratio'), '{:.1f}')}.", ""]
+        ps = raw.get("per_seed") or {}
+        if len(ps) > 1:
+            L += _table(["seed", "method", "wrong wraps, conf > 0.5", "non-mixed conf > 0.5", "error / limit",
+                         "Spearman"],
+                        [[s, m, _pct(e["wrong_hi"], "{:.3%}"), _pct(e["clean_hi"], "{:.1%}"),
+                          _f(e["noise_ratio"], "{:.2f}"), _f(e["spearman"], "{:.2f}")]
+                         for s, bym in ps.items() for m, e in bym.items()])
+        sp = raw.get("speed")
+        if sp:
+            L += [f"Speed: one {sp['frames']} x {'x'.join(map(str, sp['size']))} shot to depth + amplitude + "
+                  f"confidence: tofcal **{sp['tofcal_s']:.3f} s** wall ({sp['tofcal_cpu_s']:.3f} s CPU, one process), "
+                  f"baseline {sp['baseline_s']:.4f} s ({sp['baseline_cpu_s']:.4f} s CPU); ratio "
+                  f"{_f(sp['ratio'], '{:.1f}')}; best of {sp['repeats']}. The stack: {sp['stack']}.", ""]
+        dec = raw.get("deciles") or {}
+        if dec:
+            L += ["Median \\|error\\| (mm) per confidence decile (lowest confidence first):", ""]
+            L += _table(["method"] + [f"d{i + 1}" for i in range(len(dec['tofcal']))],
+                        [[m] + [f"{_f(r['median_abs_err_mm'], '{:.3g}')} @ {_f(r['confidence'], '{:.2f}')}" for r in rows]
+                         for m, rows in dec.items()])
+        if raw.get("plot"):
+            L += ["![error versus confidence](depth_confidence.png)", ""]
+    agg = (d.get("scenes") or {}).get("aggregate") or {}
+    if agg:
+        sizes = ", ".join(f"{c} {'x'.join(map(str, s))}" for c, s in agg["sizes"].items())
+        reg = agg["register"]
+        L += ["### Registration into the left colour camera (issue 13)", "",
+              f"`tofcal synth --scene --rig robot` ({agg['n_frames']} frame(s), {sizes}; sets "
+              f"{', '.join(d['scenes']['sets'])}), registered with the true calibration by "
+              "`tofcal.depth.register.register_depth` and by `cv2.registerDepth` on the same depth (corrected with "
+              "the depth model, undistorted with nearest-neighbour remapping, uint16 mm, Rt in metres, "
+              "depthDilation; its preparation is timed with it). Against `truth/left`: coverage and median |error| "
+              "on the pixels whose true surface point the ToF also sees; wrong surface = registered pixels more "
+              "than 50 mm off. Mean ± std over frames.", ""]
+        rows = []
+        for m, name in (("tofcal", "tofcal register"), ("cv2", "cv2.registerDepth")):
+            e = reg[m]
+            rows.append([name, _ms(e["coverage_both"], "{:.3f}"), _ms(e["coverage_image"], "{:.3f}"),
+                         _ms(e["median_err_mm"], "{:.2f}"), _ms(e["wrong_surface"], "{:.4f}"),
+                         _ms(e["time_s"], "{:.3f}")])
+        L += _table(["method", "coverage (both see)", "coverage (image)", "median \\|error\\| (mm)", "wrong surface",
+                     "time per frame (s)"], rows)
+        L += [f"ToF noise sigma of the source pixels (depth_noise_k / sqrt(amplitude), median): "
+              f"{_ms(reg['noise_sigma_mm'], '{:.2f}')} mm; median \\|error\\| / noise {_ms(reg['noise_ratio'], '{:.2f}')}; "
+              f"time tofcal / cv2.registerDepth {_ms(reg['time_ratio'], '{:.1f}')}.", ""]
+        fu = agg["fuse"]
+        L += ["### Dense depth for the left camera (issue 13)", "",
+              "`tofcal.depth.fuse.fuse_depth` on tofcal's registered depth, the left and right images and the true "
+              "pair, guided (default) and the recipe, every stage scored by `tofcal.depth.fuse.score_depth` "
+              "against `truth/left`: coverage, MAE, share > 1 % off, overall and within 3 px of true depth edges. "
+              "Mean ± std over frames; time = the fuse_depth call (registration excluded).", ""]
+        rows = [["stereo alone (LR-checked SGBM)", ""] + [_ms(fu["stereo_alone"][k], f) for k, f in _FUSE_COLS]]
+        for m in ("recipe", "guided"):
+            for st, e in fu[m]["stages"].items():
+                bold = m == "guided" and st == fu[m]["final_stage"]
+                cells = [_ms(e[k], f) for k, f in _FUSE_COLS]
+                rows.append([("**guided (default)**" if bold else m), st] + ([f"**{c}**" for c in cells] if bold else cells))
+        L += _table(["method", "stage", "coverage", "MAE (mm)", "> 1 %", "edge coverage", "edge MAE (mm)",
+                     "edge > 1 %"], rows)
+        L += [f"Time per frame: guided {_ms(fu['guided']['time_s'], '{:.2f}')} s, recipe "
+              f"{_ms(fu['recipe']['time_s'], '{:.2f}')} s; guided / recipe {_ms(fu['time_ratio'], '{:.2f}')}.", ""]
+    dg = [g for g in goals if g["issue"] in ("13", "15")]
+    if dg:
+        L += ["Goals of issues 13 and 15 (also in the goal table above):", ""]
+        L += _table(["goal", "issue", "measured", "target", "verdict", "note"],
+                    [[g["goal"], g["issue"], g["measured_text"], g["target"], _verdict(g["pass"]), g["note"]] for g in dg])
+    return L
+
+
+_FUSE_COLS = (("coverage", "{:.3f}"), ("mae_mm", "{:.1f}"), ("bad", "{:.3f}"), ("edge_coverage", "{:.3f}"),
+              ("edge_mae_mm", "{:.0f}"), ("edge_bad", "{:.3f}"))

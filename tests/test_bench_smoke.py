@@ -28,6 +28,13 @@ TINY_PLAN = {
     # supersampling (~10 s, most of it the detector giving up on the views a camera misses)
     "rig": [{"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 5,
              "synth": {"supersample": 2, "tof_supersample": 4, "border_margin_px": 5.0}}],
+    # the depth jobs (issues 13, 15): one synth --raw shot at 160x120, one half-size robot scene
+    # with lighter supersampling, the speed stack at 160x120 (~15 s, most of it the scene render)
+    "depth": {"raw": {"seeds": [0], "n_views": 1, "tof_size": (160, 120), "rgb_size": (160, 120),
+                      "synth": {"supersample": 1, "tof_supersample": 4}},
+              "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1,
+                        "synth": {"supersample": 2, "tof_supersample": 4}},
+              "speed": {"size": (160, 120), "repeats": 1}, "repeats": 1},
 }
 
 
@@ -50,7 +57,7 @@ def bench_run(tmp_path_factory):
 
 
 def test_every_section_ran_on_the_tiny_set(bench_run):
-    _, r = bench_run
+    root, r = bench_run
     assert r["mode"] == "quick" and r["machine"]["cores"] >= 1 and r["machine"]["cpu_model"]
     [row] = r["rows"]
     assert row["config"]["n_views"] == 3
@@ -114,6 +121,22 @@ def test_every_section_ran_on_the_tiny_set(bench_run):
     if rrow["methods"]["opencv_multiview"]["ok"]:
         assert rrow["methods"]["opencv_multiview"]["time_ratio_to_opencv"] == pytest.approx(1.0)
 
+    # the depth jobs: both raw methods scored on the same shot, registration and fusion per frame
+    dp = r["depth"]
+    raw = dp["raw"]
+    assert raw["n_shots"] == 1 and set(raw["pooled"]) == {"tofcal", "baseline"}
+    for m, e in raw["pooled"].items():
+        assert 0 <= e["wrong_hi"] <= 1 and 0 <= e["clean_hi"] <= 1, m
+        assert np.isfinite(e["noise_ratio"]) and -1 <= e["spearman"] <= 1, m
+        assert len(raw["deciles"][m]) == 10
+    assert raw["speed"]["tofcal_s"] > 0 and raw["speed"]["ratio"] > 0 and raw["time_ratio"]["n"] == 1
+    assert Path(raw["plot"]).is_file() and Path(raw["plot"]).parent == root / "work"
+    [frame] = dp["scenes"]["frames"]
+    assert set(frame["register"]) >= {"tofcal", "cv2", "time_ratio", "noise_ratio"}
+    assert 0 < frame["register"]["tofcal"]["coverage_both"] <= 1
+    assert frame["fuse"]["guided"]["final_stage"] == "guided" and frame["fuse"]["recipe"]["final_stage"] == "median"
+    assert frame["fuse"]["guided"]["result"]["coverage"] > 0.9
+
 
 def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     from bench.common import jsonable
@@ -127,7 +150,9 @@ def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     assert md.startswith("# tofcal benchmark results (quick run)")
     for section in ("## Machine", "## Goals", "## Accuracy against ground truth", "## Efficiency",
                     "## Detection", "## Time", "## Memory", "## Real image sets", "## N-camera rig (issue 12)",
-                    "### robot x0.5 5v"):
+                    "### robot x0.5 5v", "## Depth jobs (issues 13, 15)", "### Raw ToF to depth (issue 15)",
+                    "### Registration into the left colour camera (issue 13)",
+                    "### Dense depth for the left camera (issue 13)", "](depth_confidence.png)"):
         assert section in md, section
     goals = evaluate(r)
     assert len(goals) >= 20
@@ -147,6 +172,9 @@ def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):
     assert len(phone) == 2  # the fisheye model, and opencv5 in its place
     assert all(g["pass"] is None and g["measured"] is None for g in phone)
     assert "not in this run's plan" in phone[0]["note"]
+    # issues 13 and 15: every depth goal measured on the tiny plan (verdicts are not asserted)
+    depth_goals = [g for g in goals if g["issue"] in ("13", "15")]
+    assert len(depth_goals) == 9 and all(g["measured"] is not None for g in depth_goals), depth_goals
 
 
 def test_subsets_share_the_rendered_views(tmp_path):
