@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -512,22 +511,12 @@ def register_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any,
             overlay = buf.tobytes() if ok else None
         return RegisteredView(view.stem, reg.camera, depth_png(r.depth_mm), ply, overlay, stats)
 
-    jobs = max(1, int(options.jobs))
-    if jobs == 1:
-        results = map(one, views)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
+    from . import map_in_threads
 
-        pool = ThreadPoolExecutor(max_workers=jobs)
-        results = pool.map(one, views)
-    try:
-        for rv in results:
-            job.views.append(rv.stats)
-            if on_view is not None:
-                on_view(rv)
-    finally:
-        if jobs > 1:
-            pool.shutdown(wait=True, cancel_futures=True)
+    for rv in map_in_threads(one, views, options.jobs):
+        job.views.append(rv.stats)
+        if on_view is not None:
+            on_view(rv)
     low = [v["tof_low_confidence"] for v in job.views if "tof_low_confidence" in v]
     if low:
         job.notes.append(f"ToF depth gated by its confidence maps: {sum(low)} pixels below {MIN_CONFIDENCE} left out "

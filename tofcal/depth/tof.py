@@ -506,22 +506,12 @@ def tof_depth_set(capture_set: str | os.PathLike, options: TofDepthJobOptions = 
         return TofDepthView(p.stem, _png(_u16(r.depth_mm)), _png(_u16(r.amplitude)),
                             _png(_u16(r.confidence, 65535.0)), stats)
 
-    jobs = int(options.jobs)
-    if jobs == 1:
-        results = map(one, paths)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
+    from . import map_in_threads
 
-        pool = ThreadPoolExecutor(max_workers=jobs)
-        results = pool.map(one, paths)
-    try:
-        for view in results:
-            job.views.append(view.stats)
-            if on_view is not None:
-                on_view(view)
-    finally:
-        if jobs > 1:
-            pool.shutdown(wait=True, cancel_futures=True)
+    for view in map_in_threads(one, paths, options.jobs):
+        job.views.append(view.stats)
+        if on_view is not None:
+            on_view(view)
     return job
 
 
