@@ -339,3 +339,35 @@ def test_cli_usage_errors(raw_set, tmp_path, run_cli):
     code, _, stderr = run_cli("tof-depth", raw_set[0], "-o", raw_set[0] / "raw" / "x")
     assert code == 1 and "inside its raw/" in stderr
     assert not (raw_set[0] / "raw" / "x").exists()
+
+
+def test_synth_raw_on_the_robot_rig(tmp_path):
+    """`synth --rig robot --raw`: the ToF camera's raw frames (at its own pose in the rig),
+    the rig.toml [tof] table and the truth, decoded with the same guarantees as the pair's."""
+    from tofcal.capture import load_capture_set
+    from tofcal.depth_model import DepthModel
+    from tofcal.synth import SynthConfig
+    from tofcal.synth_raw import RawSpec
+    from tofcal.synth_rigs import RigSynthConfig, synthesize_rig
+
+    cfg = RigSynthConfig(rig="robot", scale=0.5, synth=SynthConfig(n_views=3, seed=2, border_margin_px=5.0,
+                                                                   depth_kind="radial"))
+    truth = synthesize_rig(cfg, tmp_path / "rr", raw=RawSpec())
+    cs = load_capture_set(tmp_path / "rr")
+    assert cs.named and cs.config.tof is not None and not cs.problems
+    tof = truth["cameras"]["tof"]
+    w, h = tof["image_size"]
+    dm = DepthModel.from_dict(tof["depth_model"])
+    spec = truth["raw"]
+    opt = TofDepthOptions(frequencies_mhz=spec["frequencies_mhz"], phase_offset_rad=spec["phase_offset_rad"])
+    e, c, v = [], [], []
+    for p in sorted((tmp_path / "rr" / "raw").glob("*.npy")):
+        q = np.load(p)
+        assert q.shape == (8, h, w)
+        r = tof_depth(q, opt)
+        e.append(r.depth_mm - dm.measured_from_true(np.load(tmp_path / "rr" / "truth" / "raw" / p.name).astype(float)))
+        c.append(r.confidence)
+        v.append(r.valid)
+    e, c, v = map(np.concatenate, (e, c, v))
+    hi = c > 0.5
+    assert hi.mean() > 0.5 and (v & hi & (np.abs(e) > ambiguity_range_mm(100) / 2)).sum() == 0

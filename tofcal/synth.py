@@ -931,15 +931,26 @@ def _raw_toml(spec) -> str:
             f"frequencies_mhz = [{f}]\nphase_offset_rad = [{o}]\nbucket_phases_deg = [0, 90, 180, 270]\n")
 
 
-def _write_raw_view(out_dir: Path, stem: str, pose: Pose, rig: Rig, cfg: SynthConfig, spec, files: dict[str, str],
-                    *, view: int) -> None:
-    """raw/<stem>.npy and its truth (tofcal.synth_raw), noise from the stream (seed, 300, view)."""
+def raw_truth_entry(spec) -> dict[str, Any]:
+    """The truth file's ``raw`` block: the raw sensor and the layout of its files."""
+    return {**spec.to_dict(), "frames": "raw/<stem>.npy (4 F, h, w) uint16, frequency-major, "
+            "buckets 0, 90, 180, 270 deg", "truth": "truth/raw/<stem>.npy: true radial distance, "
+            "float32 mm; truth/raw_mixed/<stem>.npy: bool mixed pixels",
+            "encoded_distance": "depth_model.measured_from_true(true radial distance)"}
+
+
+def _write_raw_view(out_dir: Path, stem: str, tof: CameraModel, R_ref_tof: np.ndarray, t_ref_tof_mm: np.ndarray,
+                    R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig, spec,
+                    files: dict[str, str], *, view: int, depth_model: DepthModel) -> None:
+    """raw/<stem>.npy and its truth (tofcal.synth_raw) of the ToF camera ``tof`` (its pose in
+    the reference frame) for the board pose of view ``view``; noise from the stream
+    (seed, 300, view)."""
     from .formats.results import sha256_file
     from .synth_raw import npy_bytes, render_raw_board
 
     rng = np.random.default_rng([cfg.seed, 300, view]) if cfg.noise else None
-    frames, radial, mixed = render_raw_board(rig.tof, rig.R_rgb_tof, rig.t_rgb_tof_mm, pose.R_rgb_board,
-                                             pose.t_rgb_board_mm, cfg, spec, rng, depth_model=rig.depth_model)
+    frames, radial, mixed = render_raw_board(tof, R_ref_tof, t_ref_tof_mm, R_ref_board, t_ref_board_mm, cfg, spec,
+                                             rng, depth_model=depth_model)
     for rel, a in ((f"raw/{stem}.npy", frames), (f"truth/raw/{stem}.npy", radial),
                    (f"truth/raw_mixed/{stem}.npy", mixed)):
         _write_bytes_atomic(out_dir / rel, npy_bytes(a))
@@ -977,15 +988,13 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, force: bool = Fa
             _write_png(path, img)
             files[f"{sub}/{path.name}"] = sha256_file(path)
         if raw is not None:
-            _write_raw_view(out_dir, f"{i:04d}", pose, rig, cfg, raw, files, view=i)
+            _write_raw_view(out_dir, f"{i:04d}", rig.tof, rig.R_rgb_tof, rig.t_rgb_tof_mm, pose.R_rgb_board,
+                            pose.t_rgb_board_mm, cfg, raw, files, view=i, depth_model=rig.depth_model)
         if on_view is not None:
             on_view(i + 1, len(poses))
     write_text_atomic(out_dir / "rig.toml", _rig_toml(cfg) + ("" if raw is None else _raw_toml(raw)))
     if raw is not None:
-        truth["raw"] = {**raw.to_dict(), "frames": "raw/<stem>.npy (4 F, h, w) uint16, frequency-major, "
-                        "buckets 0, 90, 180, 270 deg", "truth": "truth/raw/<stem>.npy: true radial distance, "
-                        "float32 mm; truth/raw_mixed/<stem>.npy: bool mixed pixels",
-                        "encoded_distance": "depth_model.measured_from_true(true radial distance)"}
+        truth["raw"] = raw_truth_entry(raw)
     truth["files"] = files
     truth["provenance"] = provenance(board=cfg.board_obj, options=cfg.to_dict(), argv=argv)
     write_results(out_dir / "truth.json", truth)

@@ -345,15 +345,14 @@ def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bo
     sha256 of every image, and provenance). Every camera gets an image in every view, seen
     or not. Refuses a non-empty ``out_dir`` unless ``force`` (then only the NNNN.png views
     of the earlier set are deleted). ``on_view(done, total)`` after each view. ``raw`` (a
-    :class:`tofcal.synth_raw.RawSpec`): also the raw ToF frames and their truth, pair rig only.
+    :class:`tofcal.synth_raw.RawSpec`): also the ToF camera's raw four-bucket frames
+    (raw/<stem>.npy) and their truth (truth/raw/, truth/raw_mixed/), and rig.toml's [tof].
     """
     from .formats.results import provenance, sha256_file, write_json_atomic, write_text_atomic
-    from .synth import _prepare_out, _write_png, sample_rig_poses, synthesize
+    from .synth import _prepare_out, _raw_toml, _write_png, _write_raw_view, raw_truth_entry, sample_rig_poses, synthesize
 
     if cfg.rig == "pair":
         return synthesize(cfg.synth, out_dir, force=force, on_view=on_view, argv=argv, raw=raw)
-    if raw is not None:
-        raise InputError(f"synth: raw ToF frames are rendered for the pair rig only, not {cfg.rig!r}")
     out_dir = Path(out_dir)
     cameras, reference = cfg.cameras()
     folders = _folders(cameras)
@@ -371,9 +370,16 @@ def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bo
                 path = out_dir / sub / f"{i:04d}.png"
                 _write_png(path, a)
                 files[f"{sub}/{path.name}"] = sha256_file(path)
+        if raw is not None:
+            for name, cam in cameras.items():
+                if cam.kind == "tof":
+                    _write_raw_view(out_dir, f"{i:04d}", cam.model, cam.R_ref_cam, cam.t_ref_cam_mm, pose.R_ref_board,
+                                    pose.t_ref_board_mm, scfg, raw, files, view=i, depth_model=depth_model)
         if on_view is not None:
             on_view(i + 1, len(poses))
-    write_text_atomic(out_dir / "rig.toml", rig_toml(cfg, cameras))
+    write_text_atomic(out_dir / "rig.toml", rig_toml(cfg, cameras) + ("" if raw is None else _raw_toml(raw)))
+    if raw is not None:
+        truth["raw"] = raw_truth_entry(raw)
     truth["files"] = files
     truth["provenance"] = provenance(board=scfg.board_obj, options=cfg.to_dict(), argv=argv)
     write_json_atomic(out_dir / "truth.json", truth)

@@ -53,7 +53,7 @@ def register(app: typer.Typer) -> None:
                                    "and spheres (depth edges, occlusions, textured and untextured surfaces, a "
                                    "patch too dark for the ToF), with the true z-depth of every camera in "
                                    "truth/<camera>/<stem>.npy (docs/synth.md, Scenes)."),
-        raw: bool = typer.Option(False, "--raw", help="pair rig: also raw four-bucket ToF frames at 20 and 100 MHz "
+        raw: bool = typer.Option(False, "--raw", help="boards: also the ToF's raw four-bucket frames at 20 and 100 MHz "
                                  "in raw/<stem>.npy ((8, h, w) uint16, rig.toml [tof]) with the true radial "
                                  "distance in truth/raw/<stem>.npy and the mixed pixels in "
                                  "truth/raw_mixed/<stem>.npy (docs/synth.md, Raw ToF)."),
@@ -66,8 +66,8 @@ def register(app: typer.Typer) -> None:
 
         if rig not in RIGS:
             raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
-        if raw and (rig != "pair" or scene):
-            raise UsageError("--raw: the pair rig's boards only (not --scene, not the robot or phone rig)")
+        if raw and scene:
+            raise UsageError("--raw: boards only (the raw frames of --scene are not rendered yet)")
         sizes = {"--rgb-size": rgb_size, "--tof-size": tof_size}
         if rig != "pair":
             given = [k for k, v in sizes.items() if v is not None]
