@@ -96,6 +96,25 @@ def undistort_pixels(pixels: np.ndarray, camera: CameraModel, *, iterations: int
     return out.reshape(-1, 2)
 
 
+def pnp_inputs(points_obj: np.ndarray, pixels: np.ndarray, camera: CameraModel
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """(points_obj, pixels, K, dist) to hand to cv2.solvePnP for ``camera``.
+
+    OpenCV lens models: the inputs as they are with K and the distortion. ``fisheye``
+    (which cv2.solvePnP does not know): the pixels undistorted with the lens model and
+    re-imaged through the same K without distortion (a pinhole image of the same rays), the
+    points beyond the model's 90 degrees left out (fewer than 4 may remain).
+    """
+    P = np.ascontiguousarray(points_obj, dtype=np.float64).reshape(-1, 3)
+    px = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
+    if camera.lens_model != "fisheye":
+        return P, px, camera.K, camera.dist_array
+    xy = undistort_pixels(px, camera)
+    keep = np.all(np.isfinite(xy), axis=1)
+    pin = xy[keep] * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+    return P[keep], np.ascontiguousarray(pin), camera.K, None
+
+
 def rays_from_pixels(pixels: np.ndarray, camera: CameraModel) -> np.ndarray:
     """(N, 2) pixels -> (N, 3) ray directions with z = 1 (so a z-depth d gives d * ray)."""
     xy = undistort_pixels(pixels, camera)

@@ -334,9 +334,8 @@ def board_pose(det: Detection, board: Board, camera: CameraModel) -> dict[str, A
     """Board pose from cv2.solvePnP with the given (rough) intrinsics.
 
     OpenCV lens models: PnP on the pixels with K and the distortion. ``fisheye``: the pixels
-    are undistorted with the lens model first (:func:`tofcal.geometry.undistort_pixels`) and
-    PnP runs on the normalized coordinates with K = I and no distortion (points beyond the
-    model's 90 degrees are left out).
+    are undistorted with the lens model first (:func:`tofcal.geometry.pnp_inputs`: the
+    pinhole image of the same rays; points beyond the model's 90 degrees are left out).
 
     Returns R_cam_board (3, 3), t_cam_board_mm (3,), distance_mm (optical centre to the
     board centre; scales with the focal length used), tilt_deg (board normal against the
@@ -346,22 +345,13 @@ def board_pose(det: Detection, board: Board, camera: CameraModel) -> dict[str, A
     """
     import cv2
 
-    from ..geometry import R_from_rvec
+    from ..geometry import R_from_rvec, pnp_inputs
 
     if not det.found or det.n_points < 4:
         return None
-    obj = board.object_points()[det.ids].astype(np.float64)
-    img = det.points_px.astype(np.float64)
-    K, dist = camera.K, camera.dist_array
-    if camera.lens_model == "fisheye":
-        from ..geometry import undistort_pixels
-
-        xy = undistort_pixels(img, camera)
-        keep = np.all(np.isfinite(xy), axis=1)
-        if keep.sum() < 4:
-            return None
-        obj, img = obj[keep], np.ascontiguousarray(xy[keep])
-        K, dist = np.eye(3), None
+    obj, img, K, dist = pnp_inputs(board.object_points()[det.ids], det.points_px, camera)
+    if len(obj) < 4:
+        return None
     try:
         ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     except cv2.error:

@@ -226,15 +226,12 @@ def pnp(obj: np.ndarray, img: np.ndarray, cam: CameraModel) -> tuple[np.ndarray,
     """(R_cam_board, t_cam_board_mm) of one view (iterative PnP with ``cam``)."""
     import cv2
 
-    from ..geometry import undistort_pixels
+    from ..geometry import pnp_inputs
 
-    img = np.asarray(img, np.float64).reshape(-1, 2)
-    if cam.lens_model.startswith("opencv"):
-        K, dist, pts = cam.K, cam.dist_array, img
-    else:  # PnP on the undistorted normalized coordinates
-        K, dist, pts = np.eye(3), np.zeros(5), undistort_pixels(img, cam)
-    ok, rvec, tvec = cv2.solvePnP(obj.astype(np.float64), pts.reshape(-1, 1, 2), K, dist,
-                                  flags=cv2.SOLVEPNP_ITERATIVE)
+    P, pts, K, dist = pnp_inputs(obj, img, cam)
+    if len(P) < 4:
+        raise SolveError("solvePnP failed (fewer than 4 corners inside the fisheye model's 90 degrees)")
+    ok, rvec, tvec = cv2.solvePnP(P, pts.reshape(-1, 1, 2), K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise SolveError("solvePnP failed")
     return R_from_rvec(rvec.ravel()), tvec.ravel()
@@ -244,17 +241,13 @@ def rough_rotation(obj: np.ndarray, px: np.ndarray, cam: CameraModel) -> np.ndar
     """R_cam_board of one view from a planar PnP (IPPE) with rough intrinsics, or None."""
     import cv2
 
-    from ..geometry import undistort_pixels
+    from ..geometry import pnp_inputs
 
-    if len(px) < 4:
+    P, pts, K, dist = pnp_inputs(obj, px, cam)
+    if len(P) < 4:
         return None
-    px = np.asarray(px, np.float64).reshape(-1, 2)
-    if cam.lens_model.startswith("opencv"):
-        K, dist, pts = cam.K, np.asarray(cam.dist, np.float64), px
-    else:
-        K, dist, pts = np.eye(3), np.zeros(5), undistort_pixels(px, cam)
     try:
-        ok, rvec, _ = cv2.solvePnP(np.asarray(obj, np.float64), pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, _ = cv2.solvePnP(P, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return None
     return cv2.Rodrigues(rvec)[0] if ok else None

@@ -282,24 +282,18 @@ def fisheye_zhang_intrinsics(obj: Sequence[np.ndarray], img: Sequence[np.ndarray
 def _pnp(P: np.ndarray, p: np.ndarray, camera: CameraModel):
     import cv2
 
-    P, p, dist = P.astype(np.float64), p.astype(np.float64), camera.dist_array
-    if camera.lens_model == "fisheye":
-        # cv2.solvePnP knows OpenCV's distortion only: solve on the undistorted pixels of the
-        # same K (the pinhole image), without the points beyond the model's 90 degrees
-        from ..geometry import undistort_pixels
+    from ..geometry import pnp_inputs
 
-        xy = undistort_pixels(p, camera)
-        ok = np.all(np.isfinite(xy), axis=1)
-        if ok.sum() < 4:
-            raise SolveError("solvePnP failed for a view (fewer than 4 corners inside the "
-                             "fisheye model's 90 degrees)")
-        P, p, dist = P[ok], xy[ok] * [camera.fx, camera.fy] + [camera.cx, camera.cy], None
-    ok, rvec, tvec = cv2.solvePnP(P, p, camera.K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    P, p, K, dist = pnp_inputs(P, p, camera)
+    if len(P) < 4:
+        raise SolveError("solvePnP failed for a view (fewer than 4 corners inside the "
+                         "fisheye model's 90 degrees)")
+    ok, rvec, tvec = cv2.solvePnP(P, p, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise SolveError("solvePnP failed for a view")
     rvec, tvec = rvec.ravel(), tvec.ravel()
     if tvec[2] < 0:  # planar ambiguity put the board behind the camera: flip
-        ok, rvec, tvec = cv2.solvePnP(P, p, camera.K, dist, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, tvec = cv2.solvePnP(P, p, K, dist, flags=cv2.SOLVEPNP_IPPE)
         rvec, tvec = rvec.ravel(), tvec.ravel()
     return rvec, tvec
 
