@@ -1,28 +1,32 @@
-"""A z-buffered rasterizer of quads, vectorized with numpy (no per-pixel Python loop).
+"""A z-buffered rasterizer of quads on OpenCV's triangle rasterizer (``cv2.triangleRasterize``).
 
 Each quad is two triangles (corners 0-1-2 and 0-2-3); a pixel centre (OpenCV convention,
 docs/conventions.md) inside a triangle gets the depth interpolated linearly in 1/z over the
 triangle (exact for a planar patch seen through a pinhole), and where several quads cover a
-pixel the nearest wins. The candidate pixels of every quad are its bounding box, generated
-for all quads at once (``np.repeat``) in chunks of bounded size, and the winners are found
-by one sort per chunk.
+pixel the nearest wins.
+
+The quads come already projected (through any lens model), so they are handed to OpenCV's
+pinhole rasterizer as points whose pinhole image is the given pixel position at the given
+depth; its z-buffer picks the nearest triangle per pixel, and its flat-shaded colour buffer
+carries the winning triangle's id. The depth itself is then evaluated in float64 from that
+triangle's 1/z plane (OpenCV's buffer is float32).
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-_EPS = 1e-9  # pixel centres on a shared edge belong to both quads (no cracks)
+_ID_BITS = 12  # the triangle id travels as two 12-bit fractions of the colour channels
 
 
 def rasterize_quads(corners_px: np.ndarray, corners_z: np.ndarray, size: tuple[int, int], *,
-                    max_px: int = 64, chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray, int]:
+                    max_px: int = 64) -> tuple[np.ndarray, np.ndarray, int]:
     """Rasterize N quads into a (h, w) z-buffer.
 
     corners_px : (N, 4, 2) float, the corners in order around the quad (px);
     corners_z : (N, 4) float, their depth (mm, > 0); size : (width, height);
-    max_px : quads whose bounding box is wider or taller than this are skipped (counted);
-    chunk : candidate pixels per pass (bounds the memory).
+    max_px : quads whose bounding box is wider or taller than this are skipped (counted).
     Returns (zbuf (h, w) float64, inf where no quad; winner (h, w) int64, the index of the
     quad that won, -1 where none; the number of quads skipped as too large).
     """
@@ -34,71 +38,61 @@ def rasterize_quads(corners_px: np.ndarray, corners_z: np.ndarray, size: tuple[i
     ok = np.isfinite(P).all(axis=(1, 2)) & np.isfinite(Z).all(axis=1) & (Z > 0).all(axis=1)
     lo, hi = P.min(axis=1), P.max(axis=1)
     with np.errstate(invalid="ignore"):
-        x0 = np.clip(np.ceil(lo[:, 0] - _EPS), 0, w)
-        x1 = np.clip(np.floor(hi[:, 0] + _EPS), -1, w - 1)
-        y0 = np.clip(np.ceil(lo[:, 1] - _EPS), 0, h)
-        y1 = np.clip(np.floor(hi[:, 1] + _EPS), -1, h - 1)
-    nx, ny = np.where(ok, x1 - x0 + 1, 0), np.where(ok, y1 - y0 + 1, 0)
-    big = (hi[:, 0] - lo[:, 0] > max_px) | (hi[:, 1] - lo[:, 1] > max_px)
+        big = (hi[:, 0] - lo[:, 0] > max_px) | (hi[:, 1] - lo[:, 1] > max_px)
+        seen = (hi[:, 0] >= -1) & (lo[:, 0] <= w) & (hi[:, 1] >= -1) & (lo[:, 1] <= h)
     n_big = int(np.sum(big & ok))
-    keep = np.nonzero(ok & ~big & (nx > 0) & (ny > 0))[0]
-    if keep.size == 0:
+    keep = np.nonzero(ok & ~big & seen)[0]
+    n = len(keep)
+    if n == 0 or 2 * n >= 1 << (2 * _ID_BITS):
+        if n:
+            raise ValueError(f"{n} quads: more than the rasterizer's {1 << (2 * _ID_BITS - 1)}")
         return zbuf.reshape(h, w), winner.reshape(h, w), n_big
-    nx, ny = nx[keep].astype(np.int64), ny[keep].astype(np.int64)
-    x0, y0 = x0[keep].astype(np.int64), y0[keep].astype(np.int64)
-    counts = nx * ny
-    ends = np.cumsum(counts)
-    start = 0
-    while start < keep.size:
-        base = ends[start - 1] if start else 0
-        stop = int(np.searchsorted(ends, base + chunk, side="right"))
-        stop = max(stop, start + 1)
-        sel = slice(start, stop)
-        _chunk(keep[sel], P, Z, x0[sel], y0[sel], nx[sel], counts[sel], w, zbuf, winner)
-        start = stop
+    tri = np.concatenate([P[keep][:, [0, 1, 2]], P[keep][:, [0, 2, 3]]])  # (2n, 3, 2) px
+    tz = np.concatenate([Z[keep][:, [0, 1, 2]], Z[keep][:, [0, 2, 3]]])  # (2n, 3) mm
+    _, tid = _opencv_ids(tri, tz, w, h)
+    pix = np.nonzero(tid >= 0)[0]
+    t = tid[pix]
+    # 1/z is affine in the pixel position over a triangle: 1/z = al x + be y + ga
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    den = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    inv = np.where(den != 0, 1.0 / np.where(den != 0, den, 1.0), 0.0)
+    iz = 1.0 / tz
+    d1, d2 = iz[:, 1] - iz[:, 0], iz[:, 2] - iz[:, 0]
+    al = (e2[:, 1] * d1 - e1[:, 1] * d2) * inv
+    be = (e1[:, 0] * d2 - e2[:, 0] * d1) * inv
+    ga = iz[:, 0] - al * a[:, 0] - be * a[:, 1]
+    y, x = np.divmod(pix, w)
+    zbuf[pix] = 1.0 / (al[t] * x + be[t] * y + ga[t])
+    winner[pix] = keep[t % n]
     return zbuf.reshape(h, w), winner.reshape(h, w), n_big
 
 
-def _chunk(ids, P, Z, x0, y0, nx, counts, w, zbuf, winner) -> None:
-    """One pass over the candidate pixels of quads ``ids``. Per quad and triangle the
-    barycentric coordinates are affine in the pixel position (set up once per quad), and the
-    per-quad values are spread over the quad's candidates with ``np.repeat`` (no gathers)."""
-    total = int(counts.sum())
-    first = np.cumsum(counts) - counts
-    k = np.arange(total) - np.repeat(first, counts)
-    nxr = np.repeat(nx, counts)
-    ky = k // nxr
-    px = (np.repeat(x0, counts) + (k - ky * nxr)).astype(float)
-    py = (np.repeat(y0, counts) + ky).astype(float)
-    Pq, iZ = P[ids], 1.0 / Z[ids]
-    best_iz = np.full(total, -np.inf)
-    for tri in ((0, 1, 2), (0, 2, 3)):
-        a, b, c = (Pq[:, i] for i in tri)
-        e1, e2 = b - a, c - a
-        den = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        good = den != 0
-        inv = np.where(good, 1.0 / np.where(good, den, 1.0), 0.0)
-        # wb = A dx + B dy, wc = C dx + D dy with (dx, dy) = p - a
-        coef = [e2[:, 1] * inv, -e2[:, 0] * inv, -e1[:, 1] * inv, e1[:, 0] * inv]
-        A, B, C, D = (np.repeat(v, counts) for v in coef)
-        dx = px - np.repeat(a[:, 0], counts)
-        dy = py - np.repeat(a[:, 1], counts)
-        wb = A * dx + B * dy
-        wc = C * dx + D * dy
-        wa = 1.0 - wb - wc
-        inside = np.repeat(good, counts) & (wa >= -_EPS) & (wb >= -_EPS) & (wc >= -_EPS)
-        iza, izb, izc = (np.repeat(iZ[:, i], counts) for i in tri)
-        iz = iza + wb * (izb - iza) + wc * (izc - iza)
-        best_iz = np.where(inside & (iz > best_iz), iz, best_iz)
-    hit = best_iz > 0  # 1 / z of the nearest triangle covering the candidate
-    pix = (py[hit] * w + px[hit]).astype(np.int64)
-    z = 1.0 / best_iz[hit]
-    quad = np.repeat(ids, counts)[hit]
-    order = np.lexsort((z, pix))
-    pix, z, quad = pix[order], z[order], quad[order]
-    lead = np.ones(len(pix), bool)
-    lead[1:] = pix[1:] != pix[:-1]
-    pix, z, quad = pix[lead], z[lead], quad[lead]
-    better = z < zbuf[pix]
-    zbuf[pix[better]] = z[better]
-    winner[pix[better]] = quad[better]
+def _opencv_ids(tri: np.ndarray, tz: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's z-buffered pass over triangles ``tri`` (T, 3, 2) px at depths ``tz`` (T, 3):
+    (float32 depth (h, w), the id of the nearest triangle per pixel, flat (h*w,), -1 where none).
+
+    OpenCV's camera looks down -z with y up, the principal point at the image centre, pixel
+    centres at +0.5 and fovY = 90 deg (a focal length of h/2): a point at pixel (u, v), depth
+    z is ((u + 0.5 - w/2) z / f, (h/2 - v - 0.5) z / f, -z).
+    """
+    f = 0.5 * h
+    V = np.empty(tri.shape[:2] + (3,))
+    V[..., 0] = (tri[..., 0] + 0.5 - 0.5 * w) / f * tz
+    V[..., 1] = (0.5 * h - 0.5 - tri[..., 1]) / f * tz
+    V[..., 2] = -tz
+    verts = V.reshape(-1, 3).astype(np.float32)
+    ind = np.arange(len(verts), dtype=np.int32).reshape(-1, 3)
+    colors = np.zeros((len(verts), 3), np.float32)
+    tid = np.arange(1, len(tri) + 1)  # 0 = no triangle
+    scale = float(1 << _ID_BITS)
+    colors[0::3, 0] = (tid & ((1 << _ID_BITS) - 1)) / scale  # flat shading: the first vertex's colour
+    colors[0::3, 1] = (tid >> _ID_BITS) / scale
+    near, far = 0.5 * float(tz.min()), 2.0 * float(tz.max())
+    settings = (cv2.TriangleRasterizeSettings().setShadingType(cv2.RASTERIZE_SHADING_FLAT)
+                .setCullingMode(cv2.RASTERIZE_CULLING_NONE))
+    color_buf, depth_buf = cv2.triangleRasterize(
+        verts, ind, colors, np.zeros((h, w, 3), np.float32), np.full((h, w), far, np.float32),
+        np.eye(4), np.pi / 2, near, far, settings)
+    ids = np.rint(color_buf[..., 0] * scale).astype(np.int64) + \
+        (np.rint(color_buf[..., 1] * scale).astype(np.int64) << _ID_BITS)
+    return depth_buf, ids.ravel() - 1
