@@ -483,6 +483,16 @@ def evaluate_scene_set(cfg, *, repeats: int = 2) -> list[dict[str, Any]]:
     return rows
 
 
+def watch_rate(cfg) -> dict[str, Any]:
+    """``tofcal fuse --watch``'s frame rate on a scene set already in its folder (every view
+    read, registered, fused with the default method, encoded; nothing written)."""
+    from tofcal.depth.fuse import watch_fuse
+
+    folder = depth_set_dir("scene", cfg)
+    job = watch_fuse(folder / "truth.json", folder, interval_s=0.0, iterations=2)
+    return {"set": folder.parent.name, "frames": len(job.views), "fps": job.views[-1]["fps"] if job.views else None}
+
+
 def aggregate_scenes(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Summaries (mean, std, min, max over frames) of every per-frame figure."""
     if not rows:
@@ -520,5 +530,5 @@ def run_depth(plan: dict[str, Any], *, jobs: int | None = None, figures_dir: Pat
         log(f"depth: register + fuse on {len(cfgs['scene'])} scene set(s)")
         rows = [r for c in cfgs["scene"] for r in evaluate_scene_set(c, repeats=plan.get("repeats", 3))]
         out["scenes"] = {"sets": [depth_set_dir("scene", c).parent.name for c in cfgs["scene"]], "frames": rows,
-                         "aggregate": aggregate_scenes(rows)}
+                         "aggregate": aggregate_scenes(rows), "watch": [watch_rate(c) for c in cfgs["scene"]]}
     return out

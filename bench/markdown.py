@@ -539,6 +539,10 @@ def _depth(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
                      "edge > 1 %"], rows)
         L += [f"Time per frame: guided {_ms(fu['guided']['time_s'], '{:.2f}')} s, recipe "
               f"{_ms(fu['recipe']['time_s'], '{:.2f}')} s; guided / recipe {_ms(fu['time_ratio'], '{:.2f}')}.", ""]
+        for w in d["scenes"].get("watch") or []:
+            if w.get("fps"):
+                L += [f"`tofcal fuse --watch` on {w['set']} ({w['frames']} frames already in the folder; each read, "
+                      f"registered, fused (guided), encoded): {w['fps']:.2f} frames/s.", ""]
     dg = [g for g in goals if g["issue"] in ("13", "15")]
     if dg:
         L += ["Goals of issues 13 and 15 (also in the goal table above):", ""]

@@ -136,6 +136,8 @@ def test_every_section_ran_on_the_tiny_set(bench_run):
     assert 0 < frame["register"]["tofcal"]["coverage_both"] <= 1
     assert frame["fuse"]["guided"]["final_stage"] == "guided" and frame["fuse"]["recipe"]["final_stage"] == "median"
     assert frame["fuse"]["guided"]["result"]["coverage"] > 0.9
+    [watch] = dp["scenes"]["watch"]
+    assert watch["frames"] == 1 and watch["fps"] > 0
 
 
 def test_outputs_are_json_and_markdown_with_the_goal_table(bench_run):

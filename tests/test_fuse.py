@@ -212,3 +212,56 @@ def test_cli_fuse_errors(scene, run_cli, tmp_path):
     assert code == 2 and "--method 'magic'" in se
     code, _, se = run_cli("fuse", out / "truth.json", out, "-o", tmp_path / "o3", "--stage", "bogus")
     assert code == 2
+
+
+def test_watch_fuses_each_view_once_when_its_files_are_complete(scene, tmp_path):
+    """Views land in a watched folder one file at a time (one truncated at first): each is fused
+    once, after all its files are there and unchanged over two polls, with the numbers of the
+    whole-set run, and a frame rate."""
+    import shutil
+
+    out, calib, reg, pair, frames = scene
+    batch = {v["view"]: v for v in F.fuse_set(calib, out).views}
+    w = tmp_path / "w"
+    streams = [p.name for p in out.iterdir() if p.is_dir() and p.name != "truth"]
+    for name in streams:
+        (w / name).mkdir(parents=True)
+    if (out / "rig.toml").is_file():
+        shutil.copy(out / "rig.toml", w / "rig.toml")
+    shutil.copytree(out / "truth", w / "truth")
+
+    def put(stream, stem, *, truncate=False):
+        src = next((out / stream).glob(f"{stem}.*"))
+        data = src.read_bytes()
+        (w / stream / src.name).write_bytes(data[: len(data) // 3] if truncate else data)
+
+    other = [s for s in streams if s != "depth"]
+    arrivals = [lambda: put("depth", "0000", truncate=True),        # poll 1 sees half a depth map
+                lambda: [put(s, "0000") for s in other],              # poll 2: images; depth still changing?
+                lambda: put("depth", "0000"),                         # poll 3: the depth complete
+                lambda: None, lambda: None,
+                lambda: [put(s, "0001") for s in streams], lambda: None, lambda: None]
+    polls = []
+
+    def fake_sleep(_s):  # the capture thread's pause between polls: the next file lands
+        if len(polls) < len(arrivals):
+            arrivals[len(polls)]()
+        polls.append(1)
+
+    got = []
+    job = F.watch_fuse(calib, w, on_view=lambda v, fps: got.append((v.stem, fps)), sleep=fake_sleep,
+                       iterations=len(arrivals) + 1)
+    assert [s for s, _ in got] == ["0000", "0001"] and all(fps > 0 for _, fps in got)
+    for v in job.views:
+        assert v["coverage"] == batch[v["view"]]["coverage"]  # fused from the complete files
+        assert v["truth"] == batch[v["view"]]["truth"]
+
+
+def test_cli_fuse_watch(scene, run_cli, tmp_path):
+    out, calib, reg, pair, frames = scene
+    code, so, se = run_cli("fuse", out / "truth.json", out, "-o", tmp_path / "f", "--watch-iterations", "3",
+                           "--watch-interval", "0")
+    assert code == 0, se
+    lines = [ln for ln in so.splitlines() if "frames/s" in ln]
+    assert [ln.split(":")[0] for ln in lines] == ["0000", "0001"]
+    assert (tmp_path / "f/0001.png").is_file() and (tmp_path / "f/fuse.json").is_file()

@@ -41,7 +41,7 @@ _EXPORTS = {
     # ... and made dense with the colour images and stereo
     "fuse_depth": "tofcal.depth.fuse", "fuse_set": "tofcal.depth.fuse", "FuseOptions": "tofcal.depth.fuse",
     "FuseJobOptions": "tofcal.depth.fuse", "FusedDepth": "tofcal.depth.fuse", "StereoPair": "tofcal.depth.fuse",
-    "stereo_depth": "tofcal.depth.fuse", "score_depth": "tofcal.depth.fuse",
+    "stereo_depth": "tofcal.depth.fuse", "score_depth": "tofcal.depth.fuse", "watch_fuse": "tofcal.depth.fuse",
     # ... and decoded from raw ToF frames
     "tof_depth": "tofcal.depth.tof", "tof_depth_set": "tofcal.depth.tof", "TofDepthOptions": "tofcal.depth.tof",
     "TofDepthJobOptions": "tofcal.depth.tof", "TofDepth": "tofcal.depth.tof", "TofDepthJob": "tofcal.depth.tof",

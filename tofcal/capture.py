@@ -486,3 +486,20 @@ def check_sizes(cs: CaptureSet) -> list[str]:
                            f"{cs.folders[cam].name}/")
     del cv2
     return out
+
+
+def file_signature(view: View, cameras: tuple[str, ...]) -> tuple:
+    """(stream, path, size, mtime_ns) of each file of a view: what the ``--watch`` loops
+    (capture-check, fuse) compare to see a view arrive or change."""
+    sig = []
+    for cam in cameras:
+        p = view.path(cam)
+        if p is None:
+            sig.append((cam, None))
+            continue
+        try:
+            st = Path(p).stat()
+            sig.append((cam, str(p), st.st_size, st.st_mtime_ns))
+        except OSError:
+            sig.append((cam, str(p), None, None))
+    return tuple(sig)

@@ -12,11 +12,11 @@ import numpy as np
 
 from ..board import Board
 from ..camera import CameraModel
-from ..capture import CameraSpec, CaptureSet, load_capture_set
+from ..capture import CameraSpec, CaptureSet, file_signature, load_capture_set
 from ..errors import InputError
 from .setlevel import detection_stream, summarize
 from .thresholds import CheckThresholds
-from .view import ISSUE_TEXT, ViewCheck, check_view, file_signature, split_code
+from .view import ISSUE_TEXT, ViewCheck, check_view, split_code
 
 SCHEMA = "tofcal.capture_check"
 SCHEMA_VERSION = 1

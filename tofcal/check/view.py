@@ -6,7 +6,6 @@ A bad file never raises out of :func:`check_view`: it becomes an issue on the ro
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -410,19 +409,3 @@ def _ir_figures(row: ViewCheck, cam: str, ir: np.ndarray, region: np.ndarray | N
         lv = M.region_contrast(img8, np.ones(img8.shape, bool))
         f["contrast_enhanced_image"] = lv
     return f
-
-
-def file_signature(view: View, cameras: tuple[str, ...]) -> tuple:
-    """(path, size, mtime_ns) of each file of a view: what --watch compares."""
-    sig = []
-    for cam in cameras:
-        p = view.path(cam)
-        if p is None:
-            sig.append((cam, None))
-            continue
-        try:
-            st = Path(p).stat()
-            sig.append((cam, str(p), st.st_size, st.st_mtime_ns))
-        except OSError:
-            sig.append((cam, str(p), None, None))
-    return tuple(sig)

@@ -34,20 +34,28 @@ def register(app: typer.Typer) -> None:
         stages: bool = typer.Option(False, "--stages", help="Also OUT/stages/<stage>/<stem>.png: each stage's "
                                     "depth."),
         json_out: bool = typer.Option(False, "--json", help="Print the per-view summary as JSON."),
+        watch: bool = typer.Option(False, "--watch", help="Fuse views as they land in SET (a capture thread "
+                                   "polls, the fusion runs beside it; a line per view with the frame rate; "
+                                   "Ctrl-C stops and writes OUT/fuse.json)."),
+        watch_iterations: Optional[int] = typer.Option(None, "--watch-iterations", hidden=True),
+        watch_interval: float = typer.Option(0.5, "--watch-interval", hidden=True),
     ) -> None:
         fuse_cli(calib, capture_set, output=output, to=to, stereo=stereo, tof=tof, method=method, stage=stage,
-                 no_stereo=no_stereo, write_stages=stages, json_out=json_out)
+                 no_stereo=no_stereo, write_stages=stages, json_out=json_out,
+                 watch=watch or watch_iterations is not None, watch_iterations=watch_iterations,
+                 watch_interval=watch_interval)
 
 
 def fuse_cli(calib, capture_set, *, output, to=None, stereo=None, tof=None, method="guided", stage=None,
-             no_stereo=False, write_stages=False, json_out=False) -> dict:
+             no_stereo=False, write_stages=False, json_out=False, watch=False, watch_iterations=None,
+             watch_interval=0.5) -> dict:
     """Parse, call tofcal.depth.fuse.fuse_set, write each view's files, print the summary."""
     import json
     import time
 
     from ..capture import load_capture_set
-    from ..depth.fuse import RECIPE_STAGES, FuseJobOptions, FuseOptions, fuse_set
-    from ..errors import UsageError
+    from ..depth.fuse import RECIPE_STAGES, FuseJobOptions, FuseOptions, fuse_set, watch_fuse
+    from ..errors import InputError, UsageError
     from ..formats.results import provenance, read_results, write_bytes_atomic, write_json_atomic
     from ._common import check_not_inputs, info, out, progress, warn, wrote
 
@@ -67,22 +75,40 @@ def fuse_cli(calib, capture_set, *, output, to=None, stereo=None, tof=None, meth
                           fuse=FuseOptions(method=method, stages=chosen))
     written: list[Path] = []
     t0 = time.perf_counter()
-    with progress() as bar:
-        task = bar.add_task("fusing", total=len(cs.views))
 
-        def on_view(v) -> None:
-            written.append(write_bytes_atomic(output / f"{v.stem}.png", v.depth_png))
-            written.append(write_bytes_atomic(output / f"{v.stem}.confidence.png", v.confidence_png))
-            for name, png in v.stage_pngs.items():
-                written.append(write_bytes_atomic(output / "stages" / name / f"{v.stem}.png", png))
-            bar.update(task, advance=1)
+    def write_view(v) -> None:
+        written.append(write_bytes_atomic(output / f"{v.stem}.png", v.depth_png))
+        written.append(write_bytes_atomic(output / f"{v.stem}.confidence.png", v.confidence_png))
+        for name, png in v.stage_pngs.items():
+            written.append(write_bytes_atomic(output / "stages" / name / f"{v.stem}.png", png))
 
-        job = fuse_set(d, cs, opts, on_view=on_view, source=str(calib))
+    if watch:
+        info(f"watching {capture_set} (Ctrl-C stops)")
+
+        def on_watched(v, fps) -> None:
+            write_view(v)
+            out.print(f"{v.stem}: coverage {100 * v.stats['coverage']:.1f} %, {fps:.2f} frames/s", markup=False)
+
+        job = watch_fuse(d, capture_set, opts, on_view=on_watched, source=str(calib), interval_s=watch_interval,
+                         iterations=watch_iterations)
+        if not job.views:
+            raise InputError(f"{capture_set}: no view with all the files fusion needs arrived")
+    else:
+        with progress() as bar:
+            task = bar.add_task("fusing", total=len(cs.views))
+
+            def on_view(v) -> None:
+                write_view(v)
+                bar.update(task, advance=1)
+
+            job = fuse_set(d, cs, opts, on_view=on_view, source=str(calib))
     wall_s = time.perf_counter() - t0
     for m in job.warnings:
         warn(m)
     summary = {"camera": job.camera, "stereo": job.stereo, "tof": job.tof, "method": method, "views": job.views,
                "mean_coverage": float(sum(v["coverage"] for v in job.views) / len(job.views))}
+    if watch:
+        summary["fps"] = job.views[-1]["fps"]
     report = {"schema": "tofcal.fuse", "schema_version": 1, **summary,
               "options": {"to": job.camera, "stereo": job.stereo, "tof": job.tof, "method": method,
                           "stages": list(chosen)},

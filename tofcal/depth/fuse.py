@@ -637,50 +637,56 @@ def _png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, options: FuseJobOptions = FuseJobOptions(),
-             *, on_view: Callable[[FusedView], None] | None = None, source: str | None = None) -> FuseJob:
-    """Register and fuse every view of ``capture_set`` with a ToF depth map and a LEFT image.
+class _SetFuser:
+    """What every view of a set shares: the registration, the stereo pair, the streams; then
+    :meth:`one` fuses a view (fuse_set over the whole set, watch_fuse as views arrive)."""
 
-    calib : a results dict or the path of a results file (or a synthetic set's truth.json);
-    ``on_view(FusedView)`` gets each view in stem order (the CLI writes the files there).
-    InputError for a calibration without the cameras, a set without their streams, an image or
-    depth map whose size is not the calibration's (each names the file)."""
-    from ..capture import CaptureSet, load_capture_set, read_image
-    from ..formats.results import read_results
-    from .register import RegisterOptions, Registration, depth_png, read_tof_depth, register_depth
+    def __init__(self, calib: dict[str, Any] | str | os.PathLike, cs: Any, options: FuseJobOptions,
+                 source: str | None) -> None:
+        from ..formats.results import read_results
+        from .register import RegisterOptions, Registration
 
-    source = source or "calibration"
-    if not isinstance(calib, dict):
-        source = str(calib)
-        calib = read_results(calib)
-    reg = Registration.from_calib(calib, tof=options.tof, to=options.to, source=source)
-    fo = options.fuse
-    use_stereo = "stereo" in fo.stages
-    pair = StereoPair.from_calib(calib, left=reg.camera, right=options.stereo, source=source) if use_stereo else None
-    cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
-    depth_stream = cs.camera(reg.tof).streams["depth"]
+        source = source or "calibration"
+        if not isinstance(calib, dict):
+            source = str(calib)
+            calib = read_results(calib)
+        self.options, self.cs = options, cs
+        self.reg = Registration.from_calib(calib, tof=options.tof, to=options.to, source=source)
+        use_stereo = "stereo" in options.fuse.stages
+        self.pair = StereoPair.from_calib(calib, left=self.reg.camera, right=options.stereo,
+                                          source=source) if use_stereo else None
+        self.ropts = options.register or RegisterOptions()
 
-    def image_stream(name: str) -> str:
-        spec = cs.camera(name)
-        return spec.streams["image" if spec.kind == "color" else "ir"]
+    def streams(self, cs: Any) -> tuple[str, str, str | None]:
+        """(depth, LEFT image, RIGHT image or None) stream keys of ``cs``."""
+        def image_stream(name: str) -> str:
+            spec = cs.camera(name)
+            return spec.streams["image" if spec.kind == "color" else "ir"]
 
-    left_stream = image_stream(reg.camera)
-    right_stream = image_stream(pair.right) if pair else None
-    views = [v for v in cs.views if v.path(depth_stream) is not None and v.path(left_stream) is not None
-             and (right_stream is None or v.path(right_stream) is not None)]
-    if not views:
-        raise InputError(f"{cs.root}: no view with a depth map of {reg.tof!r} and the images of "
-                         f"{reg.camera!r}{' and ' + repr(pair.right) if pair else ''}")
-    job = FuseJob(reg.camera, pair.right if pair else None, reg.tof, [])
-    ropts = options.register or RegisterOptions()
-    w, h = reg.camera_model.image_size
-    low: list[int] = []
-    for view in views:
+        return (cs.camera(self.reg.tof).streams["depth"], image_stream(self.reg.camera),
+                image_stream(self.pair.right) if self.pair else None)
+
+    def ready(self, cs: Any, view: Any) -> bool:
+        """The view has every file the fusion needs."""
+        return all(s is None or view.path(s) is not None for s in self.streams(cs))
+
+    def views(self, cs: Any) -> list:
+        views = [v for v in cs.views if self.ready(cs, v)]
+        if not views:
+            raise InputError(f"{cs.root}: no view with a depth map of {self.reg.tof!r} and the images of "
+                             f"{self.reg.camera!r}{' and ' + repr(self.pair.right) if self.pair else ''}")
+        return views
+
+    def one(self, cs: Any, view: Any) -> tuple[FusedView, int | None]:
+        """Fuse one view: (its outputs, the number of ToF pixels its confidence map left out or None)."""
+        from ..capture import read_image
+        from .register import depth_png, read_tof_depth, register_depth
+
+        reg, pair = self.reg, self.pair
+        depth_stream, left_stream, right_stream = self.streams(cs)
         dpath = view.path(depth_stream)
         depth, n_low = read_tof_depth(dpath, unit_mm=cs.config.depth_unit_mm)
-        if n_low is not None:
-            low.append(n_low)
-        r = register_depth(reg, depth, options=ropts, source=str(dpath))
+        r = register_depth(reg, depth, options=self.ropts, source=str(dpath))
         imgs = []
         for stream, m in ((left_stream, reg.camera_model), (right_stream, pair.right_model if pair else None)):
             if stream is None:
@@ -692,21 +698,142 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
                 raise InputError(f"{p}: image is {img.shape[1]}x{img.shape[0]} px; the calibration's camera "
                                  f"{m.name!r} is {m.width}x{m.height}")
             imgs.append(img)
-        fd = fuse_depth(r.depth_mm, imgs[0], imgs[1], pair, options=fo)
+        fd = fuse_depth(r.depth_mm, imgs[0], imgs[1], pair, options=self.options.fuse)
         stats: dict[str, Any] = {"view": view.stem, "coverage": fd.coverage,
                                  "sources": {SOURCE_NAMES[c]: float((fd.source == c).mean())
                                              for c in SOURCE_NAMES if c != NONE and (fd.source == c).any()}}
+        w, h = reg.camera_model.image_size
         truth = cs.root / "truth" / reg.camera / f"{view.stem}.npy"
         if truth.is_file():
             t = np.load(truth).astype(float)
             if t.shape == (h, w):
                 stats["truth"] = {name: score_depth(d, t) for name, d in fd.stages.items()}
-        stage_pngs = {name: depth_png(d) for name, d in fd.stages.items()} if options.write_stages else {}
-        fv = FusedView(view.stem, depth_png(fd.depth_mm), _png(fd.confidence), stage_pngs, stats)
-        job.views.append(stats)
+        stage_pngs = {name: depth_png(d) for name, d in fd.stages.items()} if self.options.write_stages else {}
+        return FusedView(view.stem, depth_png(fd.depth_mm), _png(fd.confidence), stage_pngs, stats), n_low
+
+    def job(self) -> FuseJob:
+        return FuseJob(self.reg.camera, self.pair.right if self.pair else None, self.reg.tof, [])
+
+
+def _gated_warning(low: list[int]) -> list[str]:
+    return [f"ToF depth gated by its confidence maps: {sum(low)} pixels below confidence 0.5 left out "
+            f"in {len(low)} view(s)"] if low else []
+
+
+def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, options: FuseJobOptions = FuseJobOptions(),
+             *, on_view: Callable[[FusedView], None] | None = None, source: str | None = None) -> FuseJob:
+    """Register and fuse every view of ``capture_set`` with a ToF depth map and a LEFT image.
+
+    calib : a results dict or the path of a results file (or a synthetic set's truth.json);
+    ``on_view(FusedView)`` gets each view in stem order (the CLI writes the files there).
+    InputError for a calibration without the cameras, a set without their streams, an image or
+    depth map whose size is not the calibration's (each names the file)."""
+    from ..capture import CaptureSet, load_capture_set
+
+    cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
+    fuser = _SetFuser(calib, cs, options, source)
+    job = fuser.job()
+    low: list[int] = []
+    for view in fuser.views(cs):
+        fv, n_low = fuser.one(cs, view)
+        if n_low is not None:
+            low.append(n_low)
+        job.views.append(fv.stats)
         if on_view is not None:
             on_view(fv)
-    if low:
-        job.warnings.append(f"ToF depth gated by its confidence maps: {sum(low)} pixels below "
-                            f"confidence 0.5 left out in {len(low)} view(s)")
+    job.warnings += _gated_warning(low)
+    return job
+
+
+def watch_fuse(calib: dict[str, Any] | str | os.PathLike, root: str | os.PathLike,
+               options: FuseJobOptions = FuseJobOptions(), *,
+               on_view: Callable[[FusedView, float], None] | None = None, source: str | None = None,
+               interval_s: float = 0.5, iterations: int | None = None, idle_stop_s: float | None = None,
+               sleep=None) -> FuseJob:
+    """Fuse views as they land in ``root``, as a robot does: a capture thread polls the folder
+    every ``interval_s`` and queues each view once all its files are there and unchanged over two
+    polls (written completely); the calling thread fuses the queue in arrival order and calls
+    ``on_view(FusedView, fps)`` with the processing rate so far (frames per second of wall time
+    since the first frame was taken up). A view whose files change later is fused again.
+
+    Stops after ``iterations`` polls (the views queued by then are still fused), after
+    ``idle_stop_s`` without a new view once one was fused, or on KeyboardInterrupt (quietly,
+    after the view in hand). Returns the job (every fused view's numbers, in the order fused)."""
+    import queue
+    import threading
+    import time
+
+    from ..capture import file_signature, load_capture_set
+
+    sleep = sleep or time.sleep
+    first = load_capture_set(root)
+    fuser = _SetFuser(calib, first, options, source)
+    todo: "queue.Queue[tuple[Any, Any] | None]" = queue.Queue()
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def poll() -> None:
+        seen: dict[str, tuple] = {}  # stem -> signature fused (or queued)
+        pending: dict[str, tuple] = {}  # stem -> signature at the last poll (not yet stable)
+        i = 0
+        try:
+            while not stop.is_set() and (iterations is None or i < iterations):
+                cs = load_capture_set(root) if i else first
+                for v in cs.views:
+                    if not fuser.ready(cs, v):
+                        continue
+                    sig = file_signature(v, tuple(s for s in fuser.streams(cs) if s))
+                    if seen.get(v.stem) == sig:
+                        continue
+                    if pending.get(v.stem) == sig:  # unchanged since the last poll: complete
+                        seen[v.stem] = sig
+                        del pending[v.stem]
+                        todo.put((cs, v))
+                    else:
+                        pending[v.stem] = sig
+                i += 1
+                sleep(interval_s)
+        except BaseException as e:  # noqa: BLE001 - handed to the processing thread
+            errors.append(e)
+        finally:
+            todo.put(None)
+
+    capture = threading.Thread(target=poll, name="tofcal-fuse-capture", daemon=True)
+    capture.start()
+    job = fuser.job()
+    low: list[int] = []
+    t_start: float | None = None
+    n = 0
+    last_new = time.monotonic()
+    try:
+        while True:
+            try:
+                item = todo.get(timeout=0.05)
+            except queue.Empty:
+                if idle_stop_s is not None and n and time.monotonic() - last_new > idle_stop_s:
+                    break
+                continue
+            if item is None:
+                break
+            if t_start is None:
+                t_start = time.perf_counter()
+            cs, view = item
+            fv, n_low = fuser.one(cs, view)
+            n += 1
+            last_new = time.monotonic()
+            if n_low is not None:
+                low.append(n_low)
+            fps = n / max(time.perf_counter() - t_start, 1e-9)
+            fv.stats["fps"] = fps
+            job.views.append(fv.stats)
+            if on_view is not None:
+                on_view(fv, fps)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        capture.join(timeout=5)
+    if errors:
+        raise errors[0]
+    job.warnings += _gated_warning(low)
     return job
