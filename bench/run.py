@@ -98,7 +98,7 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
 
     Returns the results dict that main() writes to results.json and renders as RESULTS.md.
     """
-    from bench import accuracy, detection, efficiency, realdata, timing
+    from bench import accuracy, detection, realdata, timing
     from bench.common import ensure_sets
 
     plan = plan or PLANS[mode]

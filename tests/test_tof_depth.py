@@ -3,8 +3,6 @@ the confidence against the truth, and tolerances derived from the injected noise
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
