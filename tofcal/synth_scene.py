@@ -14,7 +14,14 @@ camera's); the layout and the models: docs/synth.md, "Scenes".
 
 Public API: :class:`Material`, :class:`Primitive`, :class:`Scene`, :func:`make_scene`,
 :func:`trace`, :func:`render_scene_color`, :func:`render_scene_tof`, :func:`true_depth`,
-:func:`synthesize_scene`.
+:class:`OisSpec`, :func:`ois_camera`, :func:`offline_calibration`, :func:`synthesize_scene`.
+
+``--ois`` (:class:`OisSpec`): every shot perturbs one colour camera (the phone's ``main``, a
+floating optical-image-stabilized lens) before it is rendered: principal point, focal length,
+k1 and a tilt of its pose, drawn per shot; the shot's true camera goes to
+``truth/ois/<stem>.json`` and truth.json's view, and ``calib.json`` is the offline
+(unperturbed) calibration, the truth written as a results file of kind rig (what
+``tofcal refine`` starts from).
 """
 
 from __future__ import annotations
@@ -334,12 +341,81 @@ def true_depth(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndar
     return s.astype(np.float32)
 
 
+# --- a floating (OIS) camera -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OisSpec:
+    """How a floating (OIS) camera moves between shots (each bound drawn uniformly in +-bound).
+
+    camera : the floating camera (None: the rig's reference camera, the phone's ``main``);
+    principal_point_px : the largest shift of cx and of cy, in px of the 4000 px wide product
+    image (multiplied by the rig's ``scale``: +-4 px at 0.2); focal_rel : the largest relative
+    change of fx and fy (one factor: the aspect does not change); k1 : the largest change of k1;
+    tilt_deg : the largest rotation about the camera's x and y axes (about its optical centre:
+    ``R_ref_shot = R_ref_cam @ R(rx, ry, 0)``, t unchanged).
+    """
+
+    camera: str | None = None
+    principal_point_px: float = 20.0
+    focal_rel: float = 0.005
+    k1: float = 0.01
+    tilt_deg: float = 0.3
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"camera": self.camera, "principal_point_px": self.principal_point_px, "focal_rel": self.focal_rel,
+                "k1": self.k1, "tilt_deg": self.tilt_deg}
+
+
+def ois_camera(cam: RigCamera, spec: OisSpec, *, seed: int, view: int, scale: float = 1.0) -> tuple[RigCamera, dict]:
+    """The floating camera ``cam`` as shot ``view`` sees (drawn from (seed, 7, view)) and what
+    moved: {"d_cx_px", "d_cy_px", "focal_rel", "d_k1", "tilt_rvec_deg"} (tilt in the camera's
+    frame)."""
+    from .geometry import R_from_rvec
+
+    rng = np.random.default_rng([seed, 7, view])
+    d_c = rng.uniform(-1, 1, 2) * spec.principal_point_px * float(scale)
+    f_rel = rng.uniform(-1, 1) * spec.focal_rel
+    d_k1 = rng.uniform(-1, 1) * spec.k1
+    tilt = np.array([*rng.uniform(-1, 1, 2) * spec.tilt_deg, 0.0])
+    m = cam.model
+    dist = list(m.dist)
+    dist[0] += d_k1
+    model = m.with_(fx=m.fx * (1 + f_rel), fy=m.fy * (1 + f_rel), cx=m.cx + d_c[0], cy=m.cy + d_c[1],
+                    dist=tuple(dist))
+    R = cam.R_ref_cam @ R_from_rvec(np.radians(tilt))
+    moved = {"d_cx_px": float(d_c[0]), "d_cy_px": float(d_c[1]), "focal_rel": float(f_rel), "d_k1": float(d_k1),
+             "tilt_rvec_deg": tilt.tolist()}
+    return RigCamera(cam.name, cam.kind, model, R, cam.t_ref_cam_mm.copy()), moved
+
+
+def _shot_truth(cam: RigCamera, reference: str, moved: dict, view: str) -> dict[str, Any]:
+    from .geometry import rvec_from_R
+
+    return {"view": view, "camera": cam.name, **cam.model.to_dict(),
+            "extrinsics": {"to": reference, "R": cam.R_ref_cam.tolist(), "t_mm": cam.t_ref_cam_mm.tolist(),
+                           "rvec": rvec_from_R(cam.R_ref_cam).tolist()},
+            "moved": moved}
+
+
+def offline_calibration(truth: dict[str, Any], *, argv: list[str] | None = None) -> dict[str, Any]:
+    """The offline calibration of an OIS scene set: its truth's (unperturbed) cameras as a
+    results file of kind ``rig`` (schema v2), what ``tofcal refine`` starts from."""
+    from .formats.results import SCHEMA, provenance
+
+    return {"schema": SCHEMA, "schema_version": 2, "kind": "rig", "rig": dict(truth["rig"]),
+            "cameras": truth["cameras"],
+            "notes": ["offline calibration of a synthetic OIS set: the rig's unperturbed true cameras "
+                      "(tofcal synth --scene --ois); each shot's floating camera is in truth/ois/<stem>.json"],
+            "provenance": provenance(options={"synth": truth["synth"]}, argv=argv)}
+
+
 # --- writing the set ----------------------------------------------------------------------
 
 
 def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
                      on_view: Callable[[int, int], None] | None = None,
-                     argv: list[str] | None = None) -> dict[str, Any]:
+                     argv: list[str] | None = None, ois: OisSpec | None = None) -> dict[str, Any]:
     """Render ``cfg.synth.n_views`` scene views of rig ``cfg`` (a RigSynthConfig) into ``out_dir``.
 
     Writes the capture layout of the rig (one folder per colour camera, the ToF's ``ir/``
@@ -347,7 +423,10 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
     every camera ``truth/<camera>/<stem>.npy`` (float32 mm at the pixel centres) and
     ``truth.json`` (results schema v2, kind "truth": the true cameras, extrinsics and depth
     model, which ``tofcal register`` takes as its calibration, and per view the scene).
-    Returns the truth dict written.
+    ``ois`` (:class:`OisSpec`): one colour camera floats; each shot renders it as
+    :func:`ois_camera` draws it, writes ``truth/ois/<stem>.json`` (the shot's camera: K, dist,
+    extrinsics to the reference, what moved; also in truth.json's view as ``ois``) and the
+    offline calibration ``calib.json`` (:func:`offline_calibration`). Returns the truth dict written.
     """
     from .formats.results import SCHEMA, provenance, sha256_file, write_bytes_atomic, write_json_atomic, \
         write_text_atomic
@@ -365,6 +444,20 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
                 if _STEM_RE.match(p.stem + ".png") and p.suffix == ".npy":
                     p.unlink()
     scfg = cfg.synth
+    floating = None
+    if ois is not None:
+        floating = reference if ois.camera is None else ois.camera
+        if floating not in cameras or cameras[floating].kind != "color":
+            raise InputError(f"synth: --ois: no colour camera {floating!r} in the {cfg.rig} rig "
+                             f"(cameras: {', '.join(cameras)})")
+        if cameras[floating].model.lens_model == "fisheye":
+            raise InputError(f"synth: --ois: camera {floating!r} is a fisheye; the floating camera must be an "
+                             "OpenCV-model lens")
+        d = out_dir / "truth" / "ois"
+        if d.is_dir():
+            for p in d.iterdir():
+                if p.suffix == ".json":
+                    p.unlink()
     depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
     files: dict[str, str] = {}
     views = []
@@ -373,7 +466,16 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
         scene = make_scene(scfg, cameras, view=i)
         n_color = n_tof = 0
         truth_files = {}
-        for name, cam in cameras.items():
+        shot = dict(cameras)
+        shot_truth = None
+        if floating is not None:
+            shot[floating], moved = ois_camera(cameras[floating], ois, seed=scfg.seed, view=i,
+                                               scale=getattr(cfg, "scale", 1.0))
+            shot_truth = _shot_truth(shot[floating], reference, moved, stem)
+            rel = f"truth/ois/{stem}.json"
+            write_json_atomic(out_dir / rel, shot_truth)
+            files[rel] = sha256_file(out_dir / rel)
+        for name, cam in shot.items():
             if cam.kind == "color":
                 rng = np.random.default_rng([scfg.seed, 100 + n_color, i]) if scfg.noise else None
                 images = (render_scene_color(cam.model, cam.R_ref_cam, cam.t_ref_cam_mm, scene, scfg, rng),)
@@ -394,11 +496,15 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
             files[rel] = sha256_file(out_dir / rel)
             truth_files[name] = rel
         views.append({"view": stem, "scene": scene.to_dict(), "truth_depth": truth_files})
+        if shot_truth is not None:
+            views[-1]["ois"] = shot_truth
         if on_view is not None:
             on_view(i + 1, scfg.n_views)
     near, far = distance_range_mm(scfg)
     synth = cfg.to_dict()
     synth["scene"] = True
+    if ois is not None:
+        synth["ois"] = {**ois.to_dict(), "camera": floating}
     synth["resolved"] = {"distance_mm": [near, far], "wall_distance_mm": scene_wall_mm(scfg),
                          "image_sizes": {n: list(c.model.image_size) for n, c in cameras.items()}}
     truth = {"schema": SCHEMA, "schema_version": 2, "kind": "truth",
@@ -410,6 +516,10 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
     write_text_atomic(out_dir / "rig.toml", rig_toml(cfg, cameras, scene=True))
     truth["provenance"] = provenance(options=synth, argv=argv)
     write_json_atomic(out_dir / "truth.json", truth)
+    if ois is not None:
+        from .formats.results import write_results
+
+        write_results(out_dir / "calib.json", offline_calibration(truth, argv=argv))
     return truth
 
 

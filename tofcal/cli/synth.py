@@ -53,6 +53,12 @@ def register(app: typer.Typer) -> None:
                                    "and spheres (depth edges, occlusions, textured and untextured surfaces, a "
                                    "patch too dark for the ToF), with the true z-depth of every camera in "
                                    "truth/<camera>/<stem>.npy (docs/synth.md, Scenes)."),
+        ois: bool = typer.Option(False, "--ois", help="scenes: the reference colour camera (the phone's main) "
+                                 "floats as an optically stabilized lens: every shot moves its principal point "
+                                 "(up to +-20 px at 4000 px wide, scaled with --scale), focal length (+-0.5 %), "
+                                 "k1 (+-0.01) and tilts it (up to +-0.3 deg); each shot's camera in "
+                                 "truth/ois/<stem>.json, the offline calibration in calib.json (docs/synth.md, "
+                                 "OIS)."),
         raw: bool = typer.Option(False, "--raw", help="boards: also the ToF's raw four-bucket frames at 20 and 100 MHz "
                                  "in raw/<stem>.npy ((8, h, w) uint16, rig.toml [tof]) with the true radial "
                                  "distance in truth/raw/<stem>.npy and the mixed pixels in "
@@ -68,6 +74,10 @@ def register(app: typer.Typer) -> None:
             raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
         if raw and scene:
             raise UsageError("--raw: boards only (the raw frames of --scene are not rendered yet)")
+        if ois and not scene:
+            raise UsageError("--ois: scenes only (add --scene)")
+        if ois and rig == "pair":
+            raise UsageError("--ois: the robot and phone rigs only (--rig phone)")
         sizes = {"--rgb-size": rgb_size, "--tof-size": tof_size}
         if rig != "pair":
             given = [k for k, v in sizes.items() if v is not None]
@@ -92,7 +102,9 @@ def register(app: typer.Typer) -> None:
             if scene:
                 from ..synth_scene import synthesize_scene
 
-                truth = synthesize_scene(cfg, out_dir, force=force,
+                from ..synth_scene import OisSpec
+
+                truth = synthesize_scene(cfg, out_dir, force=force, ois=OisSpec() if ois else None,
                                          on_view=lambda done, total: bar.update(task, completed=done))
             else:
                 from ..synth_raw import RawSpec
@@ -107,8 +119,14 @@ def register(app: typer.Typer) -> None:
                       f"{dm['scale']:g} * z_measured {dm['offset_mm']:+g} mm")
             for sub in dict.fromkeys(f.split("/")[0] for f in truth["files"]):
                 wrote(out_dir / sub)
+            if ois:
+                o = truth["synth"]["ois"]
+                info(f"synth: {o['camera']} floats (OIS): every shot's true camera in truth/ois/; calib.json is the "
+                     "offline calibration to refine from")
             wrote(out_dir / "rig.toml")
             wrote(out_dir / "truth.json")
+            if ois:
+                wrote(out_dir / "calib.json")
             return
         near, far = truth["synth"]["resolved"]["distance_mm"]
         if rig == "pair":
