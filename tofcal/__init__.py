@@ -42,6 +42,10 @@ _EXPORTS = {
     "fuse_depth": "tofcal.depth.fuse", "fuse_set": "tofcal.depth.fuse", "FuseOptions": "tofcal.depth.fuse",
     "FuseJobOptions": "tofcal.depth.fuse", "FusedDepth": "tofcal.depth.fuse", "StereoPair": "tofcal.depth.fuse",
     "stereo_depth": "tofcal.depth.fuse", "score_depth": "tofcal.depth.fuse",
+    # ... and a floating (OIS) camera refined per shot from the scene
+    "refine_shot": "tofcal.refine.shot", "RefineOptions": "tofcal.refine.shot", "ShotRefinement": "tofcal.refine.shot",
+    "RefineError": "tofcal.refine.shot", "refine_set": "tofcal.refine.job", "RefineJobOptions": "tofcal.refine.job",
+    "RefineJob": "tofcal.refine.job",
     # ... and decoded from raw ToF frames
     "tof_depth": "tofcal.depth.tof", "tof_depth_set": "tofcal.depth.tof", "TofDepthOptions": "tofcal.depth.tof",
     "TofDepthJobOptions": "tofcal.depth.tof", "TofDepth": "tofcal.depth.tof", "TofDepthJob": "tofcal.depth.tof",
