@@ -37,21 +37,21 @@ def register(app: typer.Typer) -> None:
 
 
 def _table(job):
+    from rich import box
     from rich.table import Table
 
     from ..refine.job import change_rows
 
-    t = Table(title=f"tofcal refine: {job.camera} per shot, refined minus offline (px; k1; rotation deg; "
-                    "centre mm)")
+    t = Table(title=f"{job.camera}: refined minus offline (px, k1, deg, mm)", box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False)
     for c in ("view", "fx", "fy", "cx", "cy", "k1", "rot", "t", "inliers", "resid", "held"):
-        t.add_column(c, justify="left" if c in ("view", "held") else "right")
+        t.add_column(c, justify="left" if c in ("view", "held") else "right", no_wrap=True)
     for r in change_rows(job):
         if r["status"] != "refined":
             t.add_row(r["view"], r["status"], *[""] * 9)
             continue
         t.add_row(r["view"], f"{r['d_fx_px']:+.2f}", f"{r['d_fy_px']:+.2f}", f"{r['d_cx_px']:+.2f}",
-                  f"{r['d_cy_px']:+.2f}", f"{r['d_k1']:+.4f}", f"{r['rotation_deg']:.3f}", f"{r['d_t_mm']:.3f}",
-                  str(r["inliers"]), f"{r['residual_px']:.3f}", r["held"])
+                  f"{r['d_cy_px']:+.2f}", f"{r['d_k1']:+.4f}", f"{r['rotation_deg']:.3f}", f"{r['d_t_mm']:.2f}",
+                  str(r["inliers"]), f"{r['residual_px']:.2f}", r["held"])
     return t
 
 
