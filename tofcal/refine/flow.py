@@ -79,11 +79,12 @@ def resample(img: np.ndarray, maps) -> np.ndarray:
     return cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def dense_flow(a: np.ndarray, b: np.ndarray, *, method: str = "dis") -> np.ndarray:
+def dense_flow(a: np.ndarray, b: np.ndarray, *, method: str = "dis", patch_px: int = 8) -> np.ndarray:
     """(h, w, 2) float32 flow F from image ``a`` to image ``b`` (grey float32, same size):
-    ``b(p + F(p)) ~ a(p)``. method ``dis``: cv2.DISOpticalFlow (preset medium, every pyramid
-    level down to full resolution, variational refinement); ``farneback``:
-    cv2.calcOpticalFlowFarneback (5 levels, 15 px window)."""
+    ``b(p + F(p)) ~ a(p)``. method ``dis``: cv2.DISOpticalFlow (preset medium, patches of
+    ``patch_px`` at a stride of a quarter of it, every pyramid level down to full resolution,
+    variational refinement); ``farneback``: cv2.calcOpticalFlowFarneback (5 levels, a window
+    of ``2 patch_px - 1``)."""
     import cv2
 
     if method not in FLOW_METHODS:
@@ -93,12 +94,12 @@ def dense_flow(a: np.ndarray, b: np.ndarray, *, method: str = "dis") -> np.ndarr
     if method == "dis":
         dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(0)
-        dis.setPatchSize(8)
-        dis.setPatchStride(3)
+        dis.setPatchSize(int(patch_px))
+        dis.setPatchStride(max(1, int(patch_px) // 4))
         dis.setGradientDescentIterations(25)
         dis.setVariationalRefinementIterations(10)
         return dis.calc(a8, b8, None)
-    return cv2.calcOpticalFlowFarneback(a8, b8, None, 0.5, 5, 15, 5, 5, 1.1, 0)
+    return cv2.calcOpticalFlowFarneback(a8, b8, None, 0.5, 5, 2 * int(patch_px) - 1, 5, 5, 1.1, 0)
 
 
 def sample(field: np.ndarray, uv: np.ndarray) -> np.ndarray:

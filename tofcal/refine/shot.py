@@ -66,7 +66,11 @@ class RefineOptions:
     largest standard error (fx, fy relative; cx, cy px; k1) that still counts as determined;
     undetermined_ratio : a prior-held parameter whose standard error stays above this share of
     its prior sigma is not determined by the shot (held at the offline value); iterations :
-    flow passes (the second resamples with the first pass's refined model)."""
+    flow passes (the second resamples with the first pass's refined model; measured no better);
+    flow_scale : the virtual view's size against the floating image (0: auto, at most
+    max_flow_px wide); patch_px : DIS patch size (0: auto, patch_bridge_px bridge pixels across,
+    :func:`flow_geometry`); blur : the floating image is blurred by ``blur sqrt(s^2 - 1)`` px
+    (s: V pixels per bridge pixel) to match the resampled bridge image's softness (0: not)."""
 
     flow_method: str = "dis"
     fb_max_px: float = 0.5
@@ -83,6 +87,11 @@ class RefineOptions:
     max_std: tuple[tuple[str, float], ...] = (("fx", 0.005), ("fy", 0.005), ("cx", 2.0), ("cy", 2.0), ("k1", 0.02))
     undetermined_ratio: float = 0.5
     iterations: int = 1
+    flow_scale: float = 0.0
+    max_flow_px: int = 4000
+    patch_px: int = 0
+    patch_bridge_px: float = 7.0
+    blur: float = 0.5
 
     def __post_init__(self) -> None:
         from .flow import FLOW_METHODS
@@ -274,10 +283,28 @@ def _tof_points(calib, depth_mm, confidence, amplitude, *, tof, bridge, options,
     return r.points_mm[keep], wgt[keep], reg.tof, counts
 
 
-def _virtual(rig: _Rig, camera: str, bridge: str, model: CameraModel, R_ref_cam: np.ndarray):
+def _virtual(rig: _Rig, camera: str, bridge: str, model: CameraModel, R_ref_cam: np.ndarray, scale: float):
+    """V: ``model``'s pinhole K (resampled by ``scale``, pixel centres as docs/conventions.md)
+    with the floating camera's orientation R_ref_cam."""
     from .flow import VirtualView
 
-    return VirtualView(model.K, model.image_size, np.eye(3), rig.R_ref[bridge].T @ R_ref_cam)
+    w, h = model.image_size
+    size = (max(16, int(round(w * scale))), max(16, int(round(h * scale))))
+    sx, sy = size[0] / w, size[1] / h
+    K = np.array([[model.fx * sx, 0.0, (model.cx + 0.5) * sx - 0.5], [0.0, model.fy * sy, (model.cy + 0.5) * sy - 0.5],
+                  [0.0, 0.0, 1.0]])
+    return VirtualView(K, size, np.eye(3), rig.R_ref[bridge].T @ R_ref_cam)
+
+
+def flow_geometry(floating: CameraModel, bridge: CameraModel, options: "RefineOptions") -> tuple[float, int]:
+    """(scale of V against the floating image, DIS patch size in V px). Auto (options 0): V at
+    the floating image's size but at most ``options.max_flow_px`` wide, and patches
+    ``options.patch_bridge_px`` bridge pixels across (the bridge is the coarser image: its
+    pixels set how much texture a patch holds)."""
+    scale = float(options.flow_scale) or min(1.0, float(options.max_flow_px) / floating.width)
+    s = floating.fx * scale / bridge.fx  # V pixels per bridge pixel at the centre
+    patch = int(options.patch_px) or int(np.clip(round(options.patch_bridge_px * max(s, 1.0)), 8, 64))
+    return scale, patch
 
 
 def _pairs(rig, camera, bridge, cam_img, bridge_img, P_bridge, model, R_ref_cam, options):
@@ -286,19 +313,20 @@ def _pairs(rig, camera, bridge, cam_img, bridge_img, P_bridge, model, R_ref_cam,
     from .flow import dense_flow, floating_pixels, grey, resample, resample_map, sample, texture_strength, \
         virtual_pixels
 
-    view = _virtual(rig, camera, bridge, model, R_ref_cam)
+    scale, patch = flow_geometry(model, rig.models[bridge], options)
+    view = _virtual(rig, camera, bridge, model, R_ref_cam, scale)
     # the floating camera's own rotation: V has its (current) orientation, so R_floating_v = I
     vb = resample(grey(bridge_img), resample_map(rig.models[bridge], view.R_bridge_v, view.K, view.size))
     vf = resample(grey(cam_img), resample_map(model, view.R_floating_v, view.K, view.size))
     # the bridge's image, resampled up, is softer than the floating camera's: blur the latter to
     # match (the scale ratio at the centre), so the flow compares like with like
     s = float(view.K[0, 0] / rig.models[bridge].fx)
-    if s > 1.2:
+    if s > 1.2 and options.blur > 0:
         import cv2
 
-        vf = cv2.GaussianBlur(vf, (0, 0), 0.5 * np.sqrt(s * s - 1.0))
-    fwd = dense_flow(vb, vf, method=options.flow_method)
-    bwd = dense_flow(vf, vb, method=options.flow_method)
+        vf = cv2.GaussianBlur(vf, (0, 0), float(options.blur) * np.sqrt(s * s - 1.0))
+    fwd = dense_flow(vb, vf, method=options.flow_method, patch_px=patch)
+    bwd = dense_flow(vf, vb, method=options.flow_method, patch_px=patch)
     p_v = virtual_pixels(P_bridge, view)
     w, h = view.size
     inside = (P_bridge[:, 2] > 0) & (p_v[:, 0] >= 2) & (p_v[:, 0] <= w - 3) & (p_v[:, 1] >= 2) & (p_v[:, 1] <= h - 3)
@@ -310,7 +338,7 @@ def _pairs(rig, camera, bridge, cam_img, bridge_img, P_bridge, model, R_ref_cam,
     textured = inside & (tex >= options.min_texture)
     keep = textured & (fb <= options.fb_max_px)
     q = floating_pixels(q_v, view, model)
-    counts = {"in_view": int(inside.sum()), "textured": int(textured.sum()), "flow_consistent": int(keep.sum())}
+    counts = {"flow_size": list(view.size), "patch_px": patch, "in_view": int(inside.sum()), "textured": int(textured.sum()), "flow_consistent": int(keep.sum())}
     return q, keep, counts
 
 

@@ -1,0 +1,222 @@
+"""Per-shot refinement of a floating (OIS) camera (`tofcal refine`, tofcal.refine) against the truth
+of `tofcal synth --scene --rig phone --ois`.
+
+The phone at a fifth of its size (main 800x600, fisheye ultra-wide 400x300, ToF 128x96), two
+seeded OIS shots: principal point moved up to +-4 px (+-20 px at 4000 px wide), focal +-0.5 %,
+k1 +-0.01, tilt up to +-0.3 deg.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from tofcal.synth import SynthConfig
+from tofcal.synth_rigs import RigSynthConfig
+
+CFG = RigSynthConfig("phone", scale=0.2, synth=SynthConfig(n_views=2, seed=11))
+
+
+@pytest.fixture(scope="module")
+def ois_set(tmp_path_factory):
+    from tofcal.synth_scene import OisSpec, synthesize_scene
+
+    out = tmp_path_factory.mktemp("ois")
+    truth = synthesize_scene(CFG, out, ois=OisSpec())
+    return truth, out
+
+
+def _shot_inputs(root, stem):
+    from tofcal.capture import read_depth, read_image
+
+    return (read_image(root / "main" / f"{stem}.png"), read_image(root / "wide" / f"{stem}.png"),
+            read_depth(root / "depth" / f"{stem}.png"), read_image(root / "ir" / f"{stem}.png"))
+
+
+@pytest.fixture(scope="module")
+def refined(ois_set):
+    from tofcal.formats.results import read_results
+    from tofcal.refine.shot import refine_shot
+
+    _, root = ois_set
+    calib = read_results(root / "calib.json")
+    out = {}
+    for stem in ("0000", "0001"):
+        main, wide, depth, amp = _shot_inputs(root, stem)
+        out[stem] = refine_shot(calib, main, wide, depth, amplitude=amp)
+    return out
+
+
+def _projection_errors(res, shot_truth, root, stem):
+    """|refined - true| projection (px) of true 3-D points over the image, for (refined,
+    offline, pose-only PnP): the main camera's pixel grid (every 7th pixel) back-projected with
+    the true depth through the true shot camera, in the reference frame."""
+    from tofcal.camera import CameraModel
+    from tofcal.geometry import pixel_grid, undistort_pixels
+
+    m = CameraModel.from_dict(shot_truth, name="main")
+    R, t = np.array(shot_truth["extrinsics"]["R"]), np.array(shot_truth["extrinsics"]["t_mm"])
+    z = np.load(root / "truth" / "main" / f"{stem}.npy").astype(float)
+    px = pixel_grid(m.width, m.height)[::7]
+    xy = undistort_pixels(px, m)
+    X_ref = (np.column_stack([xy, np.ones(len(xy))]) * z.ravel()[::7][:, None]) @ R.T + t
+
+    def err(model, R_ref_cam, t_ref_cam):
+        return np.linalg.norm(model.project((X_ref - t_ref_cam) @ R_ref_cam) - px, axis=1)
+
+    return (err(res.model, res.R_ref_cam, res.t_ref_cam_mm),
+            err(res.offline, res.R_ref_cam_offline, res.t_ref_cam_offline_mm),
+            err(res.offline, res.pnp_R_ref_cam, res.pnp_t_ref_cam_mm))
+
+
+def test_synth_ois_truth_and_offline_calibration(ois_set):
+    from tofcal.formats.results import read_results, rig_view
+
+    truth, root = ois_set
+    calib = read_results(root / "calib.json")
+    assert calib["kind"] == "rig" and rig_view(calib)["cameras"]["main"]["K"] == truth["cameras"]["main"]["K"]
+    for v in truth["views"]:
+        shot = json.loads((root / "truth" / "ois" / f"{v['view']}.json").read_text())
+        assert shot == v["ois"]
+        mv = shot["moved"]
+        assert abs(mv["d_cx_px"]) <= 4 and abs(mv["d_cy_px"]) <= 4 and abs(mv["focal_rel"]) <= 0.005
+        assert abs(mv["d_k1"]) <= 0.01 and max(map(abs, mv["tilt_rvec_deg"])) <= 0.3
+        off = truth["cameras"]["main"]
+        assert shot["K"][0][2] == pytest.approx(off["K"][0][2] + mv["d_cx_px"])
+        assert shot["K"] != off["K"]
+
+
+def test_refined_shot_against_truth(ois_set, refined):
+    """The issue's goals per shot. The flow noise here is ~0.12 px (measured: refine reports it as
+    stats.flow_noise_px); with ~2000 inlier pairs the solve's standard errors are ~0.1 px for cx,
+    cy, ~0.02 % for f, and 0.006-0.01 deg for the tilt, so the goals (0.3 px, 0.05 %) are 3-15
+    sigma away; the rotation goal of 0.01 deg is at one sigma of this 128x96 ToF's data: it is
+    asserted where that holds, and in any case within 3 of the reported standard errors (the
+    bench measures the 0.01 deg goal on larger shots)."""
+    from tofcal.camera import CameraModel
+    from tofcal.geometry import rotation_angle_deg
+
+    truth, root = ois_set
+    for v in truth["views"]:
+        stem, shot = v["view"], v["ois"]
+        res = refined[stem]
+        m = CameraModel.from_dict(shot)
+        assert res.inliers >= 1000 and not res.warnings and res.flow_method == "dis"
+        assert abs(res.model.cx - m.cx) < 0.3 and abs(res.model.cy - m.cy) < 0.3
+        assert abs(res.model.fx / m.fx - 1) < 5e-4 and abs(res.model.fy / m.fy - 1) < 5e-4
+        rot = rotation_angle_deg(res.R_ref_cam, np.array(shot["extrinsics"]["R"]))
+        sigma_rot = float(np.linalg.norm(res.std["rvec_deg"]))
+        assert rot < max(0.01, 3 * sigma_rot), (stem, rot, sigma_rot)
+        e_ref, e_off, e_pnp = _projection_errors(res, shot, root, stem)
+        rms = {k: float(np.sqrt(np.mean(e ** 2))) for k, e in (("refined", e_ref), ("offline", e_off), ("pnp", e_pnp))}
+        assert np.percentile(e_ref, 99) < 0.3, (stem, np.percentile(e_ref, 99), e_ref.max())
+        assert rms["refined"] * 5 <= rms["offline"] and rms["refined"] * 5 <= rms["pnp"], (stem, rms)
+        # the shot's calibration: a valid results file, main refined and still the reference
+        from tofcal.formats.results import read_results, rig_view, validate
+
+        d = validate(res.calibration(read_results(root / "calib.json")), "shot")
+        rv = rig_view(d)
+        assert rv["reference"] == "main" and d["cameras"]["main"]["K"] == res.model.K.tolist()
+        assert d["refine"]["inliers"] == res.inliers and d["refine"]["flow_method"] == "dis"
+        # the ToF and wide poses re-expressed in the shot's main frame
+        R_wide = np.array(rv["cameras"]["wide"]["extrinsics"]["R"])
+        R_true = np.array(shot["extrinsics"]["R"]).T @ np.array(truth["cameras"]["wide"]["extrinsics"]["R"])
+        assert rotation_angle_deg(R_wide, R_true) < max(0.01, 3 * sigma_rot)
+
+
+def _render_shot(root, stem, scene, cfg=CFG):
+    """One shot of ``scene`` by every camera of the phone rig (the renderer of synth --scene)."""
+    from tofcal.rig import DepthModel
+    from tofcal.synth import _write_png, hot_pixels
+    from tofcal.synth_scene import render_scene_color, render_scene_tof
+
+    cams, _ = cfg.cameras()
+    s = cfg.synth
+    dm = DepthModel(scale=s.depth_scale, offset_mm=s.depth_offset_mm)
+    for i, (name, cam) in enumerate(cams.items()):
+        rng = np.random.default_rng([s.seed, 50 + i, int(stem)])
+        if cam.kind == "color":
+            _write_png(root / name / f"{stem}.png", render_scene_color(cam.model, cam.R_ref_cam, cam.t_ref_cam_mm,
+                                                                       scene, s, rng))
+        else:
+            ir, depth = render_scene_tof(cam.model, cam.R_ref_cam, cam.t_ref_cam_mm, scene, s, rng,
+                                         hot_pixels(s, size=cam.model.image_size), depth_model=dm)
+            _write_png(root / "ir" / f"{stem}.png", ir)
+            _write_png(root / "depth" / f"{stem}.png", depth)
+
+
+@pytest.fixture(scope="module")
+def bad_shots(ois_set, tmp_path_factory):
+    """0010: a textured flat wall filling the view; 0011: planes and a box, all untextured."""
+    from tofcal.synth_scene import WALL, Material, Primitive, Scene
+
+    _, src = ois_set
+    root = tmp_path_factory.mktemp("bad")
+    shutil.copy(src / "rig.toml", root / "rig.toml")
+    wall = Primitive("wall", np.array([0.0, 0.0, 1400.0]), np.eye(3), (np.inf, np.inf), WALL)
+    _render_shot(root, "0010", Scene((wall,)))
+    plain = Material("plain", (0.5, 0.5, 0.5), 0.9, 0.0)
+    _render_shot(root, "0011", Scene((Primitive("wall", np.array([0.0, 0.0, 2000.0]), np.eye(3), (np.inf, np.inf), plain),
+                                      Primitive("box", np.array([60.0, 40.0, 1100.0]), np.eye(3), (150.0, 120.0, 150.0),
+                                                plain))))
+    return root
+
+
+def test_refuses_flat_wall_and_textureless_shots(ois_set, bad_shots):
+    from tofcal.formats.results import read_results
+    from tofcal.refine.shot import RefineError, refine_shot
+
+    _, root = ois_set
+    calib = read_results(root / "calib.json")
+    for stem, reason, words in (("0010", "flat", "flat scene"), ("0011", "texture", "no texture")):
+        main, wide, depth, amp = _shot_inputs(bad_shots, stem)
+        with pytest.raises(RefineError, match=words) as e:
+            refine_shot(calib, main, wide, depth, amplitude=amp)
+        assert e.value.reason == reason
+
+
+def test_bad_inputs_name_the_problem(ois_set):
+    from tofcal.errors import InputError
+    from tofcal.formats.results import read_results
+    from tofcal.refine.shot import refine_shot
+
+    _, root = ois_set
+    calib = read_results(root / "calib.json")
+    main, wide, depth, amp = _shot_inputs(root, "0000")
+    with pytest.raises(InputError, match="no camera 'tele'"):
+        refine_shot(calib, main, wide, depth, camera="tele")
+    with pytest.raises(InputError, match="wide image is 400x200 px"):
+        refine_shot(calib, main, wide[:200], depth)
+    with pytest.raises(InputError, match="depth map is 64x96"):
+        refine_shot(calib, main, wide, depth[:, :64])
+
+
+def test_cli_refine(ois_set, bad_shots, run_cli, tmp_path):
+    """A set of one good shot and one flat wall: the good shot's calibration is written, the flat
+    one refused (exit 3); usage and input errors are one line with their exit codes."""
+    _, root = ois_set
+    shots = tmp_path / "shots"
+    shutil.copytree(bad_shots, shots)
+    for sub in ("main", "wide", "ir", "depth"):
+        shutil.copy(root / sub / "0000.png", shots / sub / "0000.png")
+        (shots / sub / "0011.png").unlink()
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli("refine", root / "calib.json", shots, "-o", out, "--jobs", "2")
+    assert code == 3, stderr
+    assert "refused 0010: refine: flat scene" in stderr and "Wrote" in stderr
+    assert "0000" in stdout and "refused (flat)" in stdout
+    from tofcal.formats.results import read_results
+
+    d = read_results(out / "0000.json")
+    assert set(d["refine"]) >= {"inliers", "residual_px", "flow_method", "warnings"}
+    assert not (out / "0010.json").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert [s["status"] for s in summary["shots"]] == ["refined", "refused"]
+    assert summary["shots"][1]["reason"] == "flat"
+    code, _, stderr = run_cli("refine", root / "calib.json", shots, "-o", out, "--flow", "magic")
+    assert code == 2 and "--flow 'magic'" in stderr
+    code, _, stderr = run_cli("refine", root / "calib.json", shots, "-o", out, "--camera", "tele")
+    assert code == 1 and "no camera 'tele'" in stderr and "Traceback" not in stderr
