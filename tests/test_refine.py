@@ -17,7 +17,8 @@ import pytest
 from tofcal.synth import SynthConfig
 from tofcal.synth_rigs import RigSynthConfig
 
-CFG = RigSynthConfig("phone", scale=0.2, synth=SynthConfig(n_views=2, seed=11))
+# supersampling 2 x 2 (colour) and 4 x 4 (ToF) instead of 4 x 4 and 8 x 8: a quarter of the rendering
+CFG = RigSynthConfig("phone", scale=0.2, synth=SynthConfig(n_views=2, seed=11, supersample=2, tof_supersample=4))
 
 
 @pytest.fixture(scope="module")

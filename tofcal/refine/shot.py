@@ -307,16 +307,33 @@ def flow_geometry(floating: CameraModel, bridge: CameraModel, options: "RefineOp
     return scale, patch
 
 
-def _pairs(rig, camera, bridge, cam_img, bridge_img, P_bridge, model, R_ref_cam, options):
-    """(points in the bridge frame, floating-camera pixels, keep mask, counts) for one pass,
-    the floating image resampled with (model, R_ref_cam) (the offline ones on the first pass)."""
-    from .flow import dense_flow, floating_pixels, grey, resample, resample_map, sample, texture_strength, \
-        virtual_pixels
+def _bridge_side(rig, camera, bridge, bridge_img, P_bridge, model, R_ref_cam, options):
+    """The bridge's half of a pass: the virtual view, the bridge image resampled into it, the
+    points' pixels there, which are inside and which fall on texture."""
+    from .flow import grey, resample, resample_map, sample, texture_strength, virtual_pixels
 
     scale, patch = flow_geometry(model, rig.models[bridge], options)
     view = _virtual(rig, camera, bridge, model, R_ref_cam, scale)
-    # the floating camera's own rotation: V has its (current) orientation, so R_floating_v = I
     vb = resample(grey(bridge_img), resample_map(rig.models[bridge], view.R_bridge_v, view.K, view.size))
+    p_v = virtual_pixels(P_bridge, view)
+    w, h = view.size
+    with np.errstate(invalid="ignore"):
+        inside = (P_bridge[:, 2] > 0) & (p_v[:, 0] >= 2) & (p_v[:, 0] <= w - 3) & (p_v[:, 1] >= 2) & \
+            (p_v[:, 1] <= h - 3)
+    tex = sample(texture_strength(vb), np.where(inside[:, None], p_v, 0.0))[:, 0]
+    textured = inside & (tex >= options.min_texture)
+    counts = {"flow_size": list(view.size), "patch_px": patch, "in_view": int(inside.sum()),
+              "textured": int(textured.sum())}
+    return view, vb, p_v, textured, patch, counts
+
+
+def _pairs(rig, camera, bridge, cam_img, side, model, options):
+    """(floating-camera pixels, keep mask, counts) of one pass: the flow from the bridge's
+    virtual image to the floating one's (resampled with ``model``, the offline one on the first
+    pass), kept where textured and forward-backward consistent."""
+    from .flow import dense_flow, floating_pixels, grey, resample, resample_map, sample
+
+    view, vb, p_v, textured, patch, _ = side
     vf = resample(grey(cam_img), resample_map(model, view.R_floating_v, view.K, view.size))
     # the bridge's image, resampled up, is softer than the floating camera's: blur the latter to
     # match (the scale ratio at the centre), so the flow compares like with like
@@ -327,19 +344,12 @@ def _pairs(rig, camera, bridge, cam_img, bridge_img, P_bridge, model, R_ref_cam,
         vf = cv2.GaussianBlur(vf, (0, 0), float(options.blur) * np.sqrt(s * s - 1.0))
     fwd = dense_flow(vb, vf, method=options.flow_method, patch_px=patch)
     bwd = dense_flow(vf, vb, method=options.flow_method, patch_px=patch)
-    p_v = virtual_pixels(P_bridge, view)
     w, h = view.size
-    inside = (P_bridge[:, 2] > 0) & (p_v[:, 0] >= 2) & (p_v[:, 0] <= w - 3) & (p_v[:, 1] >= 2) & (p_v[:, 1] <= h - 3)
-    q_v = p_v + sample(fwd, np.where(inside[:, None], p_v, 0.0))
-    inside &= (q_v[:, 0] >= 2) & (q_v[:, 0] <= w - 3) & (q_v[:, 1] >= 2) & (q_v[:, 1] <= h - 3)
-    back = q_v + sample(bwd, np.where(inside[:, None], q_v, 0.0))
-    fb = np.linalg.norm(back - p_v, axis=1)
-    tex = sample(texture_strength(vb), np.where(inside[:, None], p_v, 0.0))[:, 0]
-    textured = inside & (tex >= options.min_texture)
-    keep = textured & (fb <= options.fb_max_px)
-    q = floating_pixels(q_v, view, model)
-    counts = {"flow_size": list(view.size), "patch_px": patch, "in_view": int(inside.sum()), "textured": int(textured.sum()), "flow_consistent": int(keep.sum())}
-    return q, keep, counts
+    q_v = p_v + sample(fwd, np.where(textured[:, None], p_v, 0.0))
+    ok = textured & (q_v[:, 0] >= 2) & (q_v[:, 0] <= w - 3) & (q_v[:, 1] >= 2) & (q_v[:, 1] <= h - 3)
+    back = q_v + sample(bwd, np.where(ok[:, None], q_v, 0.0))
+    keep = ok & (np.linalg.norm(back - p_v, axis=1) <= options.fb_max_px)
+    return floating_pixels(q_v, view, model), keep, {"flow_consistent": int(keep.sum())}
 
 
 def _relief(P: np.ndarray) -> float:
@@ -525,22 +535,26 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
     warnings: list[str] = []
     pnp_pose = None
     for it in range(int(options.iterations)):
-        q, keep, c = _pairs(rig, camera, bridge, cam_img, br_img, P_b, model, R_cur, options)
-        if it == 0:
+        side = _bridge_side(rig, camera, bridge, br_img, P_b, model, R_cur, options)
+        if it == 0:  # the gates that need no flow first
+            c = side[-1]
             counts.update(c)
             if c["textured"] < max(options.min_inliers, 0.05 * max(c["in_view"], 1)):
                 raise RefineError(f"refine: no texture: only {c['textured']} of {c['in_view']} ToF points fall on "
                                   f"texture in {bridge!r} (need {options.min_inliers}); the flow to {camera!r} is "
                                   "not determined", reason="texture")
-            if c["flow_consistent"] < options.min_inliers:
-                raise RefineError(f"refine: only {c['flow_consistent']} ToF points have a consistent flow "
-                                  f"{bridge!r} -> {camera!r} (need {options.min_inliers})", reason="inliers")
-            relief = _relief(P_ref[keep])
+            relief = _relief(P_ref[side[3]])
             counts["relief"] = relief
             if relief < options.min_relief:
                 raise RefineError(f"refine: flat scene: the points lie within {100 * relief:.2f} % of their depth "
                                   f"from one plane (need {100 * options.min_relief:.1f} %): a flat wall does not "
                                   "determine focal length, principal point and pose apart", reason="flat")
+        q, keep, c = _pairs(rig, camera, bridge, cam_img, side, model, options)
+        if it == 0:
+            counts.update(c)
+            if c["flow_consistent"] < options.min_inliers:
+                raise RefineError(f"refine: only {c['flow_consistent']} ToF points have a consistent flow "
+                                  f"{bridge!r} -> {camera!r} (need {options.min_inliers})", reason="inliers")
         idx = np.nonzero(keep)[0]
         rvec, tvec, inl = _pose_pnp(P_ref[idx], q[idx], off, R_off, t_off, options)
         if it == 0:
