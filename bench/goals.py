@@ -165,6 +165,53 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      note=f"one decoded RGB image is {held.get('rgb_image_u8', 0):.1f} MiB" if held else ""))
     rows += rig_goals(results)
     rows += depth_goals(results)
+    rows += refine_goals(results)
+    return rows
+
+
+# --- issue 14: the floating (OIS) camera -------------------------------------------------------------
+
+def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 14 per plan entry of the refine section (worst shot of the entry; DIS flow), and the
+    time per 12 MP shot."""
+    r = results.get("refine") or {}
+    plan = (results.get("plan") or {}).get("refine")
+    why = "refine section not in this run's plan" if not plan else "refine section not run"
+    rows: list[dict[str, Any]] = []
+    entries = r.get("entries") or [{"scale": None, "dis": {}}]
+    for e in entries:
+        a = e.get("dis") or {}
+        m = a.get("methods") or {}
+        ref, off, pnp = m.get("refined") or {}, m.get("offline") or {}, m.get("pnp") or {}
+        size = (e.get("rows") or [{}])[0].get("size")
+        note = (f"phone x{e['scale']:g} (main {'x'.join(map(str, size))}), {a.get('n_refined')} of {a.get('n_shots')} "
+                "shots refined, worst shot" if ref else why)
+        mx = lambda d, k: (d.get(k) or {}).get("max")  # noqa: E731
+        mn = lambda d, k: (d.get(k) or {}).get("min")  # noqa: E731
+        tag = f" (x{e['scale']:g})" if e.get("scale") is not None else ""
+        rows.append(_row(f"refine{tag}: principal point error", "14", mx(ref, "pp_err_px"), "<= 0.3 px",
+                         lambda x: x <= 0.3, fmt="{:.3f} px",
+                         note=note + (f"; offline {mx(off, 'pp_err_px'):.2f} px" if ref else "")))
+        rows.append(_row(f"refine{tag}: focal length error", "14", mx(ref, "f_err_rel"), "<= 0.05 %",
+                         lambda x: x <= 5e-4, fmt="{:.4%}", note=note))
+        rows.append(_row(f"refine{tag}: rotation error", "14", mx(ref, "rot_err_deg"), "<= 0.01 deg",
+                         lambda x: x <= 0.01, fmt="{:.4f} deg",
+                         note=note + (f"; reported standard error (norm) up to {mx(a, 'std_rot_deg'):.4f} deg; pose-only "
+                                      f"PnP {mx(pnp, 'rot_err_deg'):.3f} deg" if ref else "")))
+        rows.append(_row(f"refine{tag}: projection error of true 3-D points over the image (99th percentile)", "14",
+                         mx(ref, "proj_p99_px"), "<= 0.3 px", lambda x: x <= 0.3, fmt="{:.3f} px",
+                         note=note + (f"; RMS up to {mx(ref, 'proj_rms_px'):.3f} px, max {mx(ref, 'proj_max_px'):.3f} px"
+                                      if ref else "")))
+        for k, what in (("ratio_offline", "the offline calibration"), ("ratio_pnp", "cv2.solvePnPRansac, offline K")):
+            base = off if k == "ratio_offline" else pnp
+            rows.append(_row(f"refine{tag}: projection RMS of {what} / refined", "14", mn(a, k), ">= 5",
+                             lambda x: x >= 5, fmt="{:.1f}x",
+                             note=note + (f" (smallest ratio); {what}: RMS {base['proj_rms_px']['mean']:.2f} px mean"
+                                          if ref else "")))
+    sp = (r.get("speed") or {}).get("dis") or {}
+    t = (sp.get("time_s") or {}).get("mean")
+    rows.append(_row("refine: time per 12 MP shot (main 4000x3000, ToF 640x480)", "14", t, "measured", None,
+                     fmt="{:.1f} s", note=(f"CPU {sp['cpu_s']['mean']:.1f} s; one shot" if t else why)))
     return rows
 
 

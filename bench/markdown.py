@@ -92,9 +92,34 @@ def render(results: dict[str, Any]) -> str:
         L += _rig(results, goals)
     if results.get("depth"):
         L += _depth(results, goals)
+    if results.get("refine"):
+        L += _refine(results["refine"])
     if results.get("realdata"):
         L += _realdata(results["realdata"])
     return "\n".join(L).rstrip() + "\n"
+
+
+def _refine(r: dict[str, Any]) -> list[str]:
+    L = ["## Floating (OIS) camera: tofcal refine (issue 14)", "",
+         "Per shot of `tofcal synth --scene --rig phone --ois` sets: errors of the main camera against the shot's "
+         "truth for the refined camera (`refine_shot`), the offline calibration and cv2.solvePnPRansac with the "
+         "offline K (pose only); projection = true 3-D points over the image reprojected with each camera (RMS / "
+         "99th percentile, px). Mean over shots (max).", ""]
+    rows = []
+    for e in r.get("entries", []) + ([r["speed"]] if r.get("speed") else []):
+        for fm in ("dis", "farneback"):
+            a = e.get(fm) or {}
+            if not a.get("methods"):
+                continue
+            for m in ("refined", "offline", "pnp"):
+                x = a["methods"][m]
+                mm = lambda k, f="{:.3f}": f"{_f(x[k]['mean'], f)} ({_f(x[k]['max'], f)})"  # noqa: E731
+                rows.append([f"x{e['scale']:g}", fm if m == "refined" else "", m, mm("pp_err_px"),
+                             mm("f_err_rel", "{:.5f}"), mm("rot_err_deg", "{:.4f}"), mm("proj_rms_px"),
+                             mm("proj_p99_px"), _f(a["time_s"]["mean"], "{:.1f}") if m == "refined" else ""])
+    L += _table(["scale", "flow", "method", "pp err (px)", "f err (rel)", "rot err (deg)", "proj RMS (px)",
+                 "proj p99 (px)", "time / shot (s)"], rows)
+    return L
 
 
 # --- sections ----------------------------------------------------------------------------------

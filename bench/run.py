@@ -51,6 +51,11 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0, 1, 2], "n_views": 6, "tof_size": (320, 240), "rgb_size": (640, 480)},
                   "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
                   "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
+        # issue 14 (bench/refine.py): synth --scene --rig phone --ois at a fifth (main 800x600, ToF 128x96)
+        # and at half size (main 2000x1500, ToF 320x240); one 12 MP shot (less supersampling) for the time
+        "refine": {"sets": [{"scale": 0.2, "seeds": [0, 1], "n_views": 3},
+                            {"scale": 0.5, "seeds": [0], "n_views": 2, "flow": ["dis"]}],
+                   "speed": {"scale": 1.0, "synth": {"supersample": 1, "tof_supersample": 2}}},
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -65,6 +70,7 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0], "n_views": 2, "tof_size": (160, 120), "rgb_size": (320, 240)},
                   "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
                   "speed": {"size": (640, 480), "repeats": 3}, "repeats": 2},
+        "refine": {"sets": [{"scale": 0.2, "seeds": [0], "n_views": 1}]},
     },
 }
 
@@ -180,6 +186,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "depth"):
             results["depth"] = depth.run_depth(plan["depth"], jobs=jobs, figures_dir=figures_dir or out_dir)
 
+    if "refine" in sections and plan.get("refine"):
+        from bench import refine
+
+        with timed(sec_t, "refine"):
+            results["refine"] = refine.run_refine(plan["refine"])
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -261,7 +273,7 @@ def _dry_run(plan: dict[str, Any]) -> int:
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "refine")
 
 
 def main(argv: list[str] | None = None) -> int:

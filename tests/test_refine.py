@@ -105,7 +105,10 @@ def test_refined_shot_against_truth(ois_set, refined):
         stem, shot = v["view"], v["ois"]
         res = refined[stem]
         m = CameraModel.from_dict(shot)
-        assert res.inliers >= 1000 and not res.warnings and res.flow_method == "dis"
+        assert res.inliers >= 1000 and res.flow_method == "dis"
+        for n in res.held:  # held parameters (the shot does not determine them) keep the offline value
+            j = ("k1", "k2", "p1", "p2", "k3").index(n)
+            assert res.model.dist[j] == res.offline.dist[j] and any(n in w for w in res.warnings)
         assert abs(res.model.cx - m.cx) < 0.3 and abs(res.model.cy - m.cy) < 0.3
         assert abs(res.model.fx / m.fx - 1) < 5e-4 and abs(res.model.fy / m.fy - 1) < 5e-4
         rot = rotation_angle_deg(res.R_ref_cam, np.array(shot["extrinsics"]["R"]))

@@ -536,6 +536,9 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
     pnp_pose = None
     for it in range(int(options.iterations)):
         side = _bridge_side(rig, camera, bridge, br_img, P_b, model, R_cur, options)
+        # the flow's errors are correlated over a DIS patch, which holds (patch / point spacing)^2
+        # ToF points: the standard errors of independent errors are inflated by patch / spacing
+        corr = max(1.0, side[4] / max(float(side[0].K[0, 0] / rig_tof_fx(calib, tof)), 1e-9))
         if it == 0:  # the gates that need no flow first
             c = side[-1]
             counts.update(c)
@@ -581,11 +584,11 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
         limits = dict(options.max_std)
         for n, s in options.prior_dist:
             j = INTRINSIC_NAMES.index(n)
-            if std[j] > options.undetermined_ratio * s:
+            if corr * std[j] > options.undetermined_ratio * s:
                 held.append(n)
         for n, lim in limits.items():
             j = INTRINSIC_NAMES.index(n)
-            rel = std[j] / x[j] if n in ("fx", "fy") else std[j]
+            rel = corr * std[j] / x[j] if n in ("fx", "fy") else corr * std[j]
             if rel > lim:
                 held.append(n)
         if held:
@@ -601,17 +604,25 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
         warnings.append(f"not determined by this shot, held at the offline value: {', '.join(held)}")
     if not info.converged:
         warnings.append(f"the solve did not converge: {info.message}")
+    std = std * corr
     res = prob.data(x, jac=False)[0] / prob.sw
     residual = float(np.sqrt(np.mean(res ** 2) * 2))  # RMS of the 2-D residual vector
     # standard errors: pose ones in the reference's terms (rotation in degrees, centre in mm)
-    C_std = _centre_std(x, std, prob, free)
+    C_std = [corr * v for v in _centre_std(x, std, prob, free)]
     std_d = {n: float(std[j]) for j, n in enumerate(INTRINSIC_NAMES)}
     std_d["rvec_deg"] = np.degrees(std[9:12]).tolist()
     std_d["t_mm"] = C_std
-    stats = {**counts, "flow_noise_px": sigma, "lm_iterations": info.iterations}
+    stats = {**counts, "flow_noise_px": sigma, "std_inflation": corr, "lm_iterations": info.iterations}
     return ShotRefinement(camera, bridge, tof, rig.reference, model, R_cur, t_cur, off, R_off, t_off, std_d,
                           tuple(held), int(inl.sum()), int(len(idx)), residual, options.flow_method, warnings,
                           pnp_pose[0], pnp_pose[1], P, qq, stats)
+
+
+def rig_tof_fx(calib: dict[str, Any], tof: str) -> float:
+    """The ToF camera's fx (px) in ``calib``."""
+    from ..formats.results import rig_view
+
+    return float(rig_view(calib)["cameras"][tof]["K"][0][0])
 
 
 def _centre_std(x, std, prob, free) -> list[float]:
