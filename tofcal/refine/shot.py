@@ -532,6 +532,7 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
     R_off, t_off = rig.R_ref[camera], rig.t_ref[camera]
     x_off = np.array([off.fx, off.fy, off.cx, off.cy, *off.dist, *np.zeros(6)])
     model, R_cur, t_cur = off, R_off, t_off
+    x = x_off.copy()
     warnings: list[str] = []
     pnp_pose = None
     for it in range(int(options.iterations)):
