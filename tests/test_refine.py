@@ -275,3 +275,29 @@ def test_register_with_the_shot_calibration(ois_set, refined):
             ok = np.isfinite(d)
             med[name] = float(np.median(np.abs(d[ok] - z[ok])))
         assert med["shot"] <= med["offline"] and med["shot"] <= 1.03 * med["truth"], (stem, med)
+
+
+def test_flow_recovers_a_known_shift_and_samples_many_points():
+    """DIS on a textured image moved by a known sub-pixel shift; exact bilinear sampling of a
+    field at many points (more than cv2.remap takes on one side, 32767)."""
+    import cv2
+
+    from tofcal.refine.flow import dense_flow, sample
+
+    rng = np.random.default_rng(3)
+    a = cv2.GaussianBlur(rng.uniform(0, 255, (160, 200)).astype(np.float32), (0, 0), 1.5)
+    a = cv2.normalize(a, None, 0, 255, cv2.NORM_MINMAX)
+    shift = (2.3, -1.7)
+    b = cv2.warpAffine(a, np.array([[1, 0, shift[0]], [0, 1, shift[1]]], np.float32), (200, 160),
+                       flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    f = dense_flow(a, b, patch_px=12)[20:-20, 20:-20]
+    # cubic resampling of a blurred texture: the flow is the shift to well under 0.1 px
+    assert np.allclose(np.median(f.reshape(-1, 2), axis=0), shift, atol=0.05)
+    uv = rng.uniform(0, [199, 159], (40000, 2))
+    s = sample(np.dstack([a, a]), uv)
+    x0, y0 = np.floor(uv).astype(int).T
+    fx, fy = uv[:, 0] - x0, uv[:, 1] - y0
+    x1, y1 = np.minimum(x0 + 1, 199), np.minimum(y0 + 1, 159)
+    ref = (a[y0, x0] * (1 - fx) * (1 - fy) + a[y0, x1] * fx * (1 - fy) + a[y1, x0] * (1 - fx) * fy
+           + a[y1, x1] * fx * fy)
+    assert s.shape == (40000, 2) and np.allclose(s[:, 0], ref, atol=1e-9) and np.allclose(s[:, 1], ref, atol=1e-9)

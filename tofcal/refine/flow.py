@@ -103,15 +103,20 @@ def dense_flow(a: np.ndarray, b: np.ndarray, *, method: str = "dis", patch_px: i
 
 
 def sample(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear samples (N, c) of an (h, w[, c]) field at (N, 2) pixels (replicated border)."""
-    import cv2
-
-    f = np.asarray(field, np.float32)
-    c = 1 if f.ndim == 2 else f.shape[2]
-    mx = np.ascontiguousarray(uv[:, 0], np.float32).reshape(1, -1)
-    my = np.ascontiguousarray(uv[:, 1], np.float32).reshape(1, -1)
-    out = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return np.asarray(out, float).reshape(-1, c)
+    """Bilinear samples (N, c) of an (h, w[, c]) field at (N, 2) pixels, exact (cv2.remap rounds
+    positions to 1/32 px), positions clipped to the image (replicated border)."""
+    f = np.asarray(field, np.float64)
+    if f.ndim == 2:
+        f = f[:, :, None]
+    h, w = f.shape[:2]
+    u = np.clip(np.asarray(uv[:, 0], float), 0, w - 1)
+    v = np.clip(np.asarray(uv[:, 1], float), 0, h - 1)
+    x0 = np.minimum(np.floor(u).astype(int), w - 2) if w > 1 else np.zeros(len(u), int)
+    y0 = np.minimum(np.floor(v).astype(int), h - 2) if h > 1 else np.zeros(len(v), int)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    a, b = (u - x0)[:, None], (v - y0)[:, None]
+    return (f[y0, x0] * (1 - a) * (1 - b) + f[y0, x1] * a * (1 - b) + f[y1, x0] * (1 - a) * b
+            + f[y1, x1] * a * b)
 
 
 def texture_strength(img: np.ndarray, *, window_px: int = 7) -> np.ndarray:
