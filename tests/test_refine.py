@@ -301,3 +301,27 @@ def test_flow_recovers_a_known_shift_and_samples_many_points():
     ref = (a[y0, x0] * (1 - fx) * (1 - fy) + a[y0, x1] * fx * (1 - fy) + a[y1, x0] * (1 - fx) * fy
            + a[y1, x1] * fx * fy)
     assert s.shape == (40000, 2) and np.allclose(s[:, 0], ref, atol=1e-9) and np.allclose(s[:, 1], ref, atol=1e-9)
+
+
+def test_fuse_set_refines_each_shot(ois_set, tmp_path):
+    """fuse with FuseJobOptions.refine: each view's main camera is refined first and the view fused
+    with that shot's calibration (the registered stage only: what the calibration changes). One
+    shot (0001) copied into its own set."""
+    from tofcal.depth.fuse import FuseJobOptions, FuseOptions, fuse_set
+    from tofcal.refine.job import RefineJobOptions
+
+    _, src = ois_set
+    root = tmp_path / "one"
+    for rel in ("rig.toml", "calib.json", "truth/main/0001.npy", "main/0001.png", "wide/0001.png", "ir/0001.png",
+                "depth/0001.png"):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(src / rel, root / rel)
+    opts = dict(to="main", fuse=FuseOptions(method="recipe", stages=()))
+    base = fuse_set(root / "calib.json", root, FuseJobOptions(**opts))
+    ref = fuse_set(root / "calib.json", root, FuseJobOptions(**opts, refine=RefineJobOptions()))
+    assert len(ref.views) == 1
+    for b, r in zip(base.views, ref.views):
+        assert r["refine"]["inliers"] >= 1000 and "refine" not in b
+        # truth/main holds the shot's true depth: the registered depth is at least as close with the
+        # shot's calibration (test_register_with_the_shot_calibration measures the same)
+        assert r["truth"]["registered"]["mae_mm"] <= b["truth"]["registered"]["mae_mm"]

@@ -596,7 +596,11 @@ class FuseJobOptions:
     """to : LEFT, the camera the dense depth is made for (default: the reference); stereo :
     RIGHT (default: the first other colour camera; unused when the stages have no stereo); tof :
     the ToF camera (default: the first); write_stages : also each stage's depth; fuse : the
-    per-frame options; register : the registration's."""
+    per-frame options; register : the registration's; refine : a
+    :class:`tofcal.refine.job.RefineJobOptions` for a floating (OIS) camera: every view's
+    camera ``refine.camera`` is refined first (:func:`tofcal.refine.shot.refine_shot`, from
+    ``refine.bridge``) and the view registered and fused with that shot's calibration (a
+    refused shot keeps the offline one, with a warning)."""
 
     to: str | None = None
     stereo: str | None = None
@@ -604,6 +608,7 @@ class FuseJobOptions:
     write_stages: bool = False
     fuse: FuseOptions = FuseOptions()
     register: Any = None
+    refine: Any = None
 
 
 @dataclass
@@ -635,6 +640,34 @@ def _png(img: np.ndarray) -> bytes:
     if not ok:
         raise InputError("fuse: could not encode a PNG")
     return buf.tobytes()
+
+
+def _refined_geometry(calib, cs, view, depth, options, source, job, tof):
+    """(Registration, StereoPair or None, the refine block) of one view with its floating
+    camera refined (FuseJobOptions.refine); the offline ones, with a warning, when refused."""
+    from ..capture import read_image
+    from ..refine.shot import RefineError, refine_shot
+    from .register import Registration
+
+    ro = options.refine
+
+    def stream(name: str):
+        spec = cs.camera(name)
+        return view.path(spec.streams["image" if spec.kind == "color" else "ir"])
+
+    use_stereo = "stereo" in options.fuse.stages
+    amp_path = view.path(cs.camera(tof).streams["ir"]) if "ir" in cs.camera(tof).streams else None
+    try:
+        res = refine_shot(calib, read_image(stream(ro.camera)), read_image(stream(ro.bridge)), depth,
+                          amplitude=read_image(amp_path) if amp_path else None, camera=ro.camera, bridge=ro.bridge,
+                          tof=tof, options=ro.refine, source=source)
+        cal, block = res.calibration(calib), res.refine_block()
+    except RefineError as e:
+        job.warnings.append(f"{view.stem}: {e}; fused with the offline calibration")
+        cal, block = calib, {"refused": e.reason}
+    reg = Registration.from_calib(cal, tof=tof, to=options.to, source=source)
+    pair = StereoPair.from_calib(cal, left=reg.camera, right=options.stereo, source=source) if use_stereo else None
+    return reg, pair, block
 
 
 def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, options: FuseJobOptions = FuseJobOptions(),
@@ -680,6 +713,9 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
         depth, n_low = read_tof_depth(dpath, unit_mm=cs.config.depth_unit_mm)
         if n_low is not None:
             low.append(n_low)
+        refined = None
+        if options.refine is not None:
+            reg, pair, refined = _refined_geometry(calib, cs, view, depth, options, source, job, reg.tof)
         r = register_depth(reg, depth, options=ropts, source=str(dpath))
         imgs = []
         for stream, m in ((left_stream, reg.camera_model), (right_stream, pair.right_model if pair else None)):
@@ -696,6 +732,8 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
         stats: dict[str, Any] = {"view": view.stem, "coverage": fd.coverage,
                                  "sources": {SOURCE_NAMES[c]: float((fd.source == c).mean())
                                              for c in SOURCE_NAMES if c != NONE and (fd.source == c).any()}}
+        if refined is not None:
+            stats["refine"] = refined
         truth = cs.root / "truth" / reg.camera / f"{view.stem}.npy"
         if truth.is_file():
             t = np.load(truth).astype(float)
