@@ -543,7 +543,7 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
         if it == 0:  # the gates that need no flow first
             c = side[-1]
             counts.update(c)
-            if c["textured"] < max(options.min_inliers, 0.05 * max(c["in_view"], 1)):
+            if c["textured"] < options.min_inliers:
                 raise RefineError(f"refine: no texture: only {c['textured']} of {c['in_view']} ToF points fall on "
                                   f"texture in {bridge!r} (need {options.min_inliers}); the flow to {camera!r} is "
                                   "not determined", reason="texture")
