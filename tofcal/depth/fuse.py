@@ -596,7 +596,11 @@ class FuseJobOptions:
     """to : LEFT, the camera the dense depth is made for (default: the reference); stereo :
     RIGHT (default: the first other colour camera; unused when the stages have no stereo); tof :
     the ToF camera (default: the first); write_stages : also each stage's depth; fuse : the
-    per-frame options; register : the registration's."""
+    per-frame options; register : the registration's; refine : a
+    :class:`tofcal.refine.job.RefineJobOptions` for a floating (OIS) camera: every view's
+    camera ``refine.camera`` is refined first (:func:`tofcal.refine.shot.refine_shot`, from
+    ``refine.bridge``) and the view registered and fused with that shot's calibration (a
+    refused shot keeps the offline one, with a warning)."""
 
     to: str | None = None
     stereo: str | None = None
@@ -604,6 +608,7 @@ class FuseJobOptions:
     write_stages: bool = False
     fuse: FuseOptions = FuseOptions()
     register: Any = None
+    refine: Any = None
 
 
 @dataclass
@@ -637,6 +642,34 @@ def _png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def _refined_geometry(calib, cs, view, depth, options, source, warnings, tof):
+    """(Registration, StereoPair or None, the refine block) of one view with its floating
+    camera refined (FuseJobOptions.refine); the offline ones, with a warning, when refused."""
+    from ..capture import read_image
+    from ..refine.shot import RefineError, refine_shot
+    from .register import Registration
+
+    ro = options.refine
+
+    def stream(name: str):
+        spec = cs.camera(name)
+        return view.path(spec.streams["image" if spec.kind == "color" else "ir"])
+
+    use_stereo = "stereo" in options.fuse.stages
+    amp_path = view.path(cs.camera(tof).streams["ir"]) if "ir" in cs.camera(tof).streams else None
+    try:
+        res = refine_shot(calib, read_image(stream(ro.camera)), read_image(stream(ro.bridge)), depth,
+                          amplitude=read_image(amp_path) if amp_path else None, camera=ro.camera, bridge=ro.bridge,
+                          tof=tof, options=ro.refine, source=source)
+        cal, block = res.calibration(calib), res.refine_block()
+    except RefineError as e:
+        warnings.append(f"{view.stem}: {e}; fused with the offline calibration")
+        cal, block = calib, {"refused": e.reason}
+    reg = Registration.from_calib(cal, tof=tof, to=options.to, source=source)
+    pair = StereoPair.from_calib(cal, left=reg.camera, right=options.stereo, source=source) if use_stereo else None
+    return reg, pair, block
+
+
 class _SetFuser:
     """What every view of a set shares: the registration, the stereo pair, the streams; then
     :meth:`one` fuses a view (fuse_set over the whole set, watch_fuse as views arrive)."""
@@ -650,7 +683,8 @@ class _SetFuser:
         if not isinstance(calib, dict):
             source = str(calib)
             calib = read_results(calib)
-        self.options, self.cs = options, cs
+        self.options, self.cs, self.calib, self.source = options, cs, calib, source
+        self.warnings: list[str] = []  # per-view notes (a refused refinement)
         self.reg = Registration.from_calib(calib, tof=options.tof, to=options.to, source=source)
         use_stereo = "stereo" in options.fuse.stages
         self.pair = StereoPair.from_calib(calib, left=self.reg.camera, right=options.stereo,
@@ -686,6 +720,10 @@ class _SetFuser:
         depth_stream, left_stream, right_stream = self.streams(cs)
         dpath = view.path(depth_stream)
         depth, n_low = read_tof_depth(dpath, unit_mm=cs.config.depth_unit_mm)
+        refined = None
+        if self.options.refine is not None:  # this shot's calibration of the floating camera
+            reg, pair, refined = _refined_geometry(self.calib, cs, view, depth, self.options, self.source,
+                                                   self.warnings, reg.tof)
         r = register_depth(reg, depth, options=self.ropts, source=str(dpath))
         imgs = []
         for stream, m in ((left_stream, reg.camera_model), (right_stream, pair.right_model if pair else None)):
@@ -702,6 +740,8 @@ class _SetFuser:
         stats: dict[str, Any] = {"view": view.stem, "coverage": fd.coverage,
                                  "sources": {SOURCE_NAMES[c]: float((fd.source == c).mean())
                                              for c in SOURCE_NAMES if c != NONE and (fd.source == c).any()}}
+        if refined is not None:
+            stats["refine"] = refined
         w, h = reg.camera_model.image_size
         truth = cs.root / "truth" / reg.camera / f"{view.stem}.npy"
         if truth.is_file():
@@ -741,7 +781,7 @@ def fuse_set(calib: dict[str, Any] | str | os.PathLike, capture_set: Any, option
         job.views.append(fv.stats)
         if on_view is not None:
             on_view(fv)
-    job.warnings += _gated_warning(low)
+    job.warnings += fuser.warnings + _gated_warning(low)
     return job
 
 
@@ -835,5 +875,5 @@ def watch_fuse(calib: dict[str, Any] | str | os.PathLike, root: str | os.PathLik
         capture.join(timeout=5)
     if errors:
         raise errors[0]
-    job.warnings += _gated_warning(low)
+    job.warnings += fuser.warnings + _gated_warning(low)
     return job
