@@ -54,6 +54,8 @@ class _Blob:
     centre: np.ndarray   # (2,) px, original image
     cov: np.ndarray      # (2, 2) px^2, second moments of the binary blob
     area: float          # px^2, original image
+    contrast: float = 1.0  # plate ring minus blob core, in the working image's units
+    snr: float = np.inf    # contrast over the standard error of the core mean (ring noise)
 
 
 # ----------------------------------------------------------------------------------------
@@ -232,20 +234,21 @@ def _detect(img, board: Board, *, kind: str, view: str, intrinsics, correct_bias
     channels = [("grey", sig)]
     if kind == "rgb":
         channels += _chroma_signals(img)      # a wall of another colour but the same brightness
-    attempts = [(name, c, pol) for name, c in channels for pol in ((1.0, -1.0) if kind == "rgb" else (1.0,))]
+    # IR holes are dark unless the wall behind is close and brighter than the plate
+    attempts = [(name, c, pol) for name, c in channels for pol in ((1.0, -1.0) if kind != "depth" else (1.0,))]
     last_error = "no hole grid found"
     best = None
     for name, c, pol in attempts:
         s = c * pol
         blobs = _find_blobs(s)
         if len(blobs) < 4:
-            if best is None and name == "grey":
+            if best is None and name == "grey" and pol > 0:
                 last_error = (f"no {board.cols}x{board.rows} hole grid: only {len(blobs)} hole-like "
                               f"blobs found (board not in view?)")
             continue
         order, err_msg = _order_grid(blobs, board)
         if order is None:
-            if name == "grey" or last_error.startswith("no "):
+            if (name == "grey" and (pol > 0 or kind == "rgb")) or last_error.startswith("no "):
                 last_error = err_msg
             continue
         best = (name, pol, s, blobs, order)
@@ -424,11 +427,63 @@ def _find_blobs(s: np.ndarray) -> list[_Blob]:
         ev = np.linalg.eigvalsh(cov)
         if not 0.7 < fill < 1.25 or ev[1] > 25 * ev[0]:
             continue
+        contrast, snr = _ring_contrast(g, c, cov, lab == i if area > 400 else None, xs, ys)
+        if not contrast > 0:
+            continue
         # back to original px (pixel-centre convention: x = (x_w + 0.5) * s - 0.5)
         c0 = np.array([(c[0] + 0.5) * sx - 0.5, (c[1] + 0.5) * sy - 0.5])
         S = np.diag([sx, sy])
-        blobs.append(_Blob(c0, S @ cov @ S, float(area * sx * sy)))
-    return blobs
+        blobs.append(_Blob(c0, S @ cov @ S, float(area * sx * sy), contrast, snr))
+    return _drop_faint(blobs)
+
+
+def _ring_contrast(g: np.ndarray, c: np.ndarray, cov: np.ndarray, _mask, xs: np.ndarray,
+                   ys: np.ndarray) -> tuple[float, float]:
+    """A blob's contrast against the plate around it: (ring median - core mean, snr).
+
+    g : working "nearness" image (plate high); c, cov : the blob's centre and second
+    moments (its edge at Mahalanobis distance 2); xs, ys : its pixels. The ring runs from
+    1.35 to 2 hole radii (inside the plate for any hole of a board whose gap is at least one
+    radius, and inside the plate margin); every eighth of it must be above the core, since
+    a hole is surrounded by plate. snr = contrast / (ring noise / sqrt(core pixels)), the
+    ring noise from its MAD: a dip of noise in the dark wall or on the plate has a few, a
+    hole tens.
+    """
+    gh, gw = g.shape
+    Ci = np.linalg.inv(cov)
+    reach = 4.0 * np.sqrt(np.linalg.eigvalsh(cov)[1]) + 1
+    x0, x1 = max(int(np.floor(c[0] - reach)), 0), min(int(np.ceil(c[0] + reach)), gw - 1)
+    y0, y1 = max(int(np.floor(c[1] - reach)), 0), min(int(np.ceil(c[1] + reach)), gh - 1)
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    dx, dy = xx - c[0], yy - c[1]
+    m = np.sqrt(np.maximum(Ci[0, 0] * dx * dx + 2 * Ci[0, 1] * dx * dy + Ci[1, 1] * dy * dy, 0)) / 2.0
+    ring = (m >= 1.35) & (m <= 2.0)
+    if ring.sum() < 8:
+        return 0.0, 0.0
+    vals = g[y0:y1 + 1, x0:x1 + 1][ring]
+    core = g[ys, xs]
+    level = float(np.median(vals))
+    contrast = level - float(core.mean())
+    sector = (np.floor((np.arctan2(dy[ring], dx[ring]) + np.pi) / (np.pi / 4)).astype(int)) % 8
+    for k in range(8):
+        sv = vals[sector == k]
+        if len(sv) and np.median(sv) - core.mean() < 0.3 * contrast:
+            return 0.0, 0.0                     # not surrounded by plate on every side
+    noise = 1.4826 * float(np.median(np.abs(vals - level))) + 1e-6
+    return contrast, contrast / (noise / np.sqrt(len(core)))
+
+
+_MIN_SNR = 10.0            # see _ring_contrast: noise dips reach ~5, the faintest holes ~20
+_MIN_CONTRAST_SHARE = 0.25  # of the median contrast of the significant blobs
+
+
+def _drop_faint(blobs: list[_Blob]) -> list[_Blob]:
+    """Blobs that stand out of the noise and are not much fainter than the typical one."""
+    strong = [b for b in blobs if b.snr >= _MIN_SNR]
+    if not strong:
+        return []
+    ref = float(np.median([b.contrast for b in strong]))
+    return [b for b in strong if b.contrast >= _MIN_CONTRAST_SHARE * ref]
 
 
 # ----------------------------------------------------------------------------------------
@@ -645,7 +700,7 @@ def _refine_all(s: np.ndarray, blobs: list[_Blob], board: Board, kind: str,
     for n, b in enumerate(blobs):
         r_px = 2.0 * np.sqrt(np.linalg.eigvalsh(b.cov)[0])
         w = min(max(win, 1.0 + _WINDOW_MIN_MARGIN_PX / max(r_px, 1e-9)), ring[0])
-        res = _soft_centroid(s, b.centre, b.cov, win=w, ring=ring, amp=amp)
+        res = _soft_centroid(s, b.centre, b.cov, win=w, ring=ring, amp=amp, hole_plane=kind == "ir")
         if res is not None:
             out[n], contrast[n] = res
             ok[n] = True
@@ -662,8 +717,9 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
     """Centre of a least-squares fit of a blurred ellipse to one hole (None if it fails).
 
     Model, inside ``reach_r`` hole radii: ``I = P + (W - P) Phi(d / sigma)`` with P a plane
-    (the plate), W the wall level, d the distance to the ellipse edge along the ray from
-    the centre and Phi the normal CDF; 10 parameters. The model is point-symmetric about its
+    (the plate), W a plane (the wall seen through the hole: a bright wall close behind has
+    a gradient that a constant level turns into a centre shift), d the distance to the
+    ellipse edge along the ray from the centre and Phi the normal CDF; 12 parameters. The model is point-symmetric about its
     centre, so perspective-free blur and window placement do not bias it; it weighs the edge
     pixels, where the centre information is, instead of the whole window.
     """
@@ -688,7 +744,7 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
     plate, *_ = np.linalg.lstsq(np.column_stack([np.ones(ring.sum()), X[ring], Y[ring]]), V[ring], rcond=None)
     L = np.linalg.cholesky(Ci / 4.0)
     p0 = np.array([0.0, 0.0, np.log(L[0, 0]), L[1, 0], np.log(L[1, 1]), np.log(0.7),
-                   *plate, np.median(V[m[sel] <= 0.5])])
+                   *plate, np.median(V[m[sel] <= 0.5]), 0.0, 0.0])
 
     def parts(p):
         ex, ey = X - p[0], Y - p[1]
@@ -698,20 +754,21 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
         sig = np.exp(p[5])
         z = r * (1.0 / rho - 1.0) / sig
         P = p[6] + p[7] * X + p[8] * Y
-        return ex, ey, a, b, c, rho, r, sig, z, P
+        W = p[9] + p[10] * X + p[11] * Y
+        return ex, ey, a, b, c, rho, r, sig, z, P, W
 
     def resid(p):
-        *_, z, P = parts(p)
-        return P + (p[9] - P) * ndtr(z) - V
+        *_, z, P, W = parts(p)
+        return P + (W - P) * ndtr(z) - V
 
     def jac(p):                          # analytic: 3x faster than finite differences
-        ex, ey, a, b, c, rho, r, sig, z, P = parts(p)
+        ex, ey, a, b, c, rho, r, sig, z, P, W = parts(p)
         F = ndtr(z)
-        g = (p[9] - P) * np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi) / sig     # df/dd
+        g = (W - P) * np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi) / sig     # df/dd
         dd_dr, dd_drho = 1.0 / rho - 1.0, -r / rho ** 2
         drho_dex, drho_dey = (a * ex + b * ey) / rho, (b * ex + c * ey) / rho
         drho_da, drho_db, drho_dc = ex * ex / (2 * rho), ex * ey / rho, ey * ey / (2 * rho)
-        J = np.empty((len(X), 10))
+        J = np.empty((len(X), 12))
         J[:, 0] = -g * (dd_dr * ex / r + dd_drho * drho_dex)
         J[:, 1] = -g * (dd_dr * ey / r + dd_drho * drho_dey)
         J[:, 2] = g * dd_drho * (drho_da * 2 * a + drho_db * b)
@@ -722,6 +779,8 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
         J[:, 7] = X * (1 - F)
         J[:, 8] = Y * (1 - F)
         J[:, 9] = F
+        J[:, 10] = X * F
+        J[:, 11] = Y * F
         return J
 
     try:
@@ -736,11 +795,14 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
 
 
 def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float,
-                   ring: tuple[float, float], amp: np.ndarray | None = None, iterations: int = 4):
+                   ring: tuple[float, float], amp: np.ndarray | None = None, iterations: int = 4,
+                   hole_plane: bool = False):
     """Area centroid of one hole from w = (s - plate) / (hole - plate), plate = local plane.
 
     cov : (2, 2) second moments of the hole; a filled ellipse has its edge at Mahalanobis
     distance 2. win / ring : window and plate-ring radii in hole radii.
+    hole_plane : the hole level a plane fitted to the core (IR: a bright wall close behind
+    the plate has a gradient across a hole) instead of the core's median.
     amp : for depth, the amplitude image of the same sensor. A mixed pixel's depth is the
     amplitude-weighted mean, u = rho f / (1 - f + rho f) with rho = wall / plate amplitude,
     so the covered fraction is f = u / (rho (1 - u) + u), which is linear in area again.
@@ -773,7 +835,12 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
         if good.sum() >= 6:
             coef, *_ = np.linalg.lstsq(A[good], vals[good], rcond=None)
         plate = coef[0] + coef[1] * dx + coef[2] * dy
-        hole = np.median(patch[cmask])
+        if hole_plane and cmask.sum() >= 12:   # the wall's own gradient inside the hole
+            Ac = np.column_stack([np.ones(cmask.sum()), dx[cmask], dy[cmask]])
+            hc, *_ = np.linalg.lstsq(Ac, patch[cmask], rcond=None)
+            hole = hc[0] + hc[1] * dx + hc[2] * dy
+        else:
+            hole = np.median(patch[cmask])
         delta = hole - plate
         if np.median(delta[cmask]) <= 0:
             return None
