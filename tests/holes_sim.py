@@ -194,9 +194,11 @@ def render(board: Board, lens: Lens, R: np.ndarray, t: np.ndarray, scene: Scene,
     return np.clip(np.round(dn), 0, 65535).astype(np.uint16)
 
 
-def truth(board: Board, lens: Lens, R: np.ndarray, t: np.ndarray, size=SIZE, margin_mm: float = 35.0):
+def truth(board: Board, lens: Lens, R: np.ndarray, t: np.ndarray, size=SIZE, margin_mm: float = 35.0,
+          pad_px: float = 0.5):
     """(N, 2) projected hole centres; (N,) True where the hole grown by ``margin_mm`` projects
-    wholly inside the image (a hole a detector can be expected to measure)."""
+    wholly inside the image, ``pad_px`` from its edges (a hole a detector can be expected to
+    measure)."""
     obj = board.object_points()
     X = obj @ R.T + t
     px = lens.project(X)
@@ -207,7 +209,8 @@ def truth(board: Board, lens: Lens, R: np.ndarray, t: np.ndarray, size=SIZE, mar
     for k, o in enumerate(obj):
         ring = np.column_stack([o[0] + rr * np.cos(ang), o[1] + rr * np.sin(ang), np.zeros(24)])
         q = lens.project(ring @ R.T + t)
-        inside[k] = bool(np.all((q[:, 0] > 0.5) & (q[:, 0] < w - 1.5) & (q[:, 1] > 0.5) & (q[:, 1] < h - 1.5)))
+        inside[k] = bool(np.all((q[:, 0] > pad_px) & (q[:, 0] < w - 1 - pad_px)
+                                & (q[:, 1] > pad_px) & (q[:, 1] < h - 1 - pad_px)))
     return px, inside
 
 

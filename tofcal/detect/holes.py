@@ -56,6 +56,7 @@ class _Blob:
     area: float          # px^2, original image
     contrast: float = 1.0  # plate ring minus blob core, in the working image's units
     snr: float = np.inf    # contrast over the standard error of the core mean (ring noise)
+    level: float = 1.0     # the plate ring's level, in the working image's units
 
 
 # ----------------------------------------------------------------------------------------
@@ -246,7 +247,7 @@ def _detect(img, board: Board, *, kind: str, view: str, intrinsics, correct_bias
                 last_error = (f"no {board.cols}x{board.rows} hole grid: only {len(blobs)} hole-like "
                               f"blobs found (board not in view?)")
             continue
-        order, err_msg = _order_grid(blobs, board)
+        order, err_msg = _order_grid(blobs, board, s)
         if order is None:
             if (name == "grey" and (pol > 0 or kind == "rgb")) or last_error.startswith("no "):
                 last_error = err_msg
@@ -266,11 +267,11 @@ def _detect(img, board: Board, *, kind: str, view: str, intrinsics, correct_bias
             return fail(f"amplitude image is {got} but depth is {size[0]}x{size[1]}", size)
         amp = _despeckle(amp, float(np.subtract(*_robust_range(amp)[::-1])))
         method += "+amplitude"
-    centres, contrast, keep, n_fallback = _refine_all(s, [blobs[i] for i in order[ids_all]], board, kind,
-                                                      amp, edge=refine == "edge")
+    centres, contrast, keep, n_fallback, wall_gradient = _refine_all(
+        s, [blobs[i] for i in order[ids_all]], board, kind, amp, edge=refine == "edge")
     ids = ids_all[keep]
     centres = centres[keep]
-    if len(ids) < max(4, int(np.ceil(0.8 * board.n_points))):
+    if len(ids) < max(6, int(np.ceil(0.8 * len(ids_all)))):
         return fail(f"only {len(ids)} of {board.n_points} holes could be measured "
                     f"(board at the image edge?)", size)
     obj = board.object_points()[ids, :2]
@@ -278,7 +279,7 @@ def _detect(img, board: Board, *, kind: str, view: str, intrinsics, correct_bias
     polarity = ("far" if kind == "depth" else "dark") if pol > 0 else "bright"
     quality: dict = {"n_candidates": len(blobs), "n_missing": board.n_points - len(ids),
                      "contrast": float(np.median(contrast[keep])), "polarity": polarity,
-                     "channel": channel, "edge_fit_fallbacks": n_fallback,
+                     "channel": channel, "edge_fit_fallbacks": n_fallback, "wall_gradient": wall_gradient,
                      "points_px_uncorrected": centres.tolist()}
     if correct_bias:
         pts, bias, _ = correct_centre_bias(centres, obj, r, intrinsics=intrinsics)
@@ -404,41 +405,58 @@ def _find_blobs(s: np.ndarray) -> list[_Blob]:
     r8 = np.clip(r * 255.0, 0, 255).astype(np.uint8)
     t, _ = cv2.threshold(r8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     t = max(t, 0.15 * 255)
-    mask = (r8 > t).astype(np.uint8)
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     blobs: list[_Blob] = []
-    sy, sx = h / gh, w / gw
-    for i in range(1, n):
-        x0, y0, bw, bh, area = stats[i]
-        if area < _MIN_AREA_PX or x0 == 0 or y0 == 0 or x0 + bw >= gw or y0 + bh >= gh:
-            continue
-        if area > 0.05 * gh * gw:
-            continue
-        ys, xs = np.nonzero(lab[y0:y0 + bh, x0:x0 + bw] == i)
-        xs = xs + x0
-        ys = ys + y0
-        c = np.array([xs.mean(), ys.mean()])
-        d = np.column_stack([xs, ys]) - c
-        cov = d.T @ d / area + np.eye(2) / 12.0
-        det = np.linalg.det(cov)
-        if det <= 0:
-            continue
-        fill = area / (4 * np.pi * np.sqrt(det))    # 1 for a filled ellipse
-        ev = np.linalg.eigvalsh(cov)
-        if not 0.7 < fill < 1.25 or ev[1] > 25 * ev[0]:
-            continue
-        contrast, snr = _ring_contrast(g, c, cov, lab == i if area > 400 else None, xs, ys)
-        if not contrast > 0:
-            continue
-        # back to original px (pixel-centre convention: x = (x_w + 0.5) * s - 0.5)
-        c0 = np.array([(c[0] + 0.5) * sx - 0.5, (c[1] + 0.5) * sy - 0.5])
-        S = np.diag([sx, sy])
-        blobs.append(_Blob(c0, S @ cov @ S, float(area * sx * sy), contrast, snr))
+    taken = np.zeros(r8.shape, bool)
+    # a second, lower threshold finds the faint holes (far side of a strongly tilted plate,
+    # small and dim) that the global Otsu level misses; its components that hold a blob of
+    # the first pass are skipped. The contrast tests of _drop_faint weed out the noise.
+    for level in (t, max(0.5 * t, 0.08 * 255)):
+        mask = (r8 > level).astype(np.uint8)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        for i in range(1, n):
+            x0, y0, bw, bh, area = stats[i]
+            if area < _MIN_AREA_PX or x0 == 0 or y0 == 0 or x0 + bw >= gw or y0 + bh >= gh:
+                continue
+            if area > 0.05 * gh * gw:
+                continue
+            sub = lab[y0:y0 + bh, x0:x0 + bw] == i
+            if taken[y0:y0 + bh, x0:x0 + bw][sub].any():
+                continue
+            b = _component_blob(g, sub, x0, y0, area, h / gh, w / gw)
+            if b is not None:
+                blobs.append(b)
+                taken[y0:y0 + bh, x0:x0 + bw] |= sub
     return _drop_faint(blobs)
 
 
-def _ring_contrast(g: np.ndarray, c: np.ndarray, cov: np.ndarray, _mask, xs: np.ndarray,
-                   ys: np.ndarray) -> tuple[float, float]:
+def _component_blob(g: np.ndarray, sub: np.ndarray, x0: int, y0: int, area: float, sy: float,
+                    sx: float) -> _Blob | None:
+    """A connected component (mask ``sub`` at x0, y0 of the working image g) as a hole
+    candidate, or None when it is not ellipse-like or not surrounded by plate."""
+    ys, xs = np.nonzero(sub)
+    xs = xs + x0
+    ys = ys + y0
+    c = np.array([xs.mean(), ys.mean()])
+    d = np.column_stack([xs, ys]) - c
+    cov = d.T @ d / area + np.eye(2) / 12.0
+    det = np.linalg.det(cov)
+    if det <= 0:
+        return None
+    fill = area / (4 * np.pi * np.sqrt(det))    # 1 for a filled ellipse
+    ev = np.linalg.eigvalsh(cov)
+    if not 0.7 < fill < 1.25 or ev[1] > 25 * ev[0]:
+        return None
+    contrast, snr, level = _ring_contrast(g, c, cov, xs, ys)
+    if not contrast > 0:
+        return None
+    # back to original px (pixel-centre convention: x = (x_w + 0.5) * s - 0.5)
+    c0 = np.array([(c[0] + 0.5) * sx - 0.5, (c[1] + 0.5) * sy - 0.5])
+    S = np.diag([sx, sy])
+    return _Blob(c0, S @ cov @ S, float(area * sx * sy), contrast, snr, level)
+
+
+def _ring_contrast(g: np.ndarray, c: np.ndarray, cov: np.ndarray, xs: np.ndarray,
+                   ys: np.ndarray) -> tuple[float, float, float]:
     """A blob's contrast against the plate around it: (ring median - core mean, snr).
 
     g : working "nearness" image (plate high); c, cov : the blob's centre and second
@@ -459,7 +477,7 @@ def _ring_contrast(g: np.ndarray, c: np.ndarray, cov: np.ndarray, _mask, xs: np.
     m = np.sqrt(np.maximum(Ci[0, 0] * dx * dx + 2 * Ci[0, 1] * dx * dy + Ci[1, 1] * dy * dy, 0)) / 2.0
     ring = (m >= 1.35) & (m <= 2.0)
     if ring.sum() < 8:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     vals = g[y0:y1 + 1, x0:x1 + 1][ring]
     core = g[ys, xs]
     level = float(np.median(vals))
@@ -468,29 +486,42 @@ def _ring_contrast(g: np.ndarray, c: np.ndarray, cov: np.ndarray, _mask, xs: np.
     for k in range(8):
         sv = vals[sector == k]
         if len(sv) and np.median(sv) - core.mean() < 0.3 * contrast:
-            return 0.0, 0.0                     # not surrounded by plate on every side
+            return 0.0, 0.0, level              # not surrounded by plate on every side
     noise = 1.4826 * float(np.median(np.abs(vals - level))) + 1e-6
-    return contrast, contrast / (noise / np.sqrt(len(core)))
+    return contrast, contrast / (noise / np.sqrt(len(core))), level
 
 
-_MIN_SNR = 10.0            # see _ring_contrast: noise dips reach ~5, the faintest holes ~20
+_MIN_SNR = 10.0            # see _ring_contrast: noise dips reach ~20, most holes 30 and more
 _MIN_CONTRAST_SHARE = 0.25  # of the median contrast of the significant blobs
+# a fainter blob is still a hole when it dips deep below its own ring and sits on plate of
+# at least a third of the typical plate level: the far side of a plate tilted 45 degrees
+# (measured on tests/holes_sim.py: faint holes share >= 0.18, depth >= 0.2, plate level >=
+# 0.4; noise dips on the plate are shallow (<= 0.11), those in the dark wall sit at <= 0.3)
+_FAINT_SHARE, _FAINT_DEPTH, _FAINT_LEVEL = 0.12, 0.18, 0.35
 
 
 def _drop_faint(blobs: list[_Blob]) -> list[_Blob]:
-    """Blobs that stand out of the noise and are not much fainter than the typical one."""
+    """Blobs that stand out of the noise and are not much fainter than the typical one
+    (or faint but deep on well-lit plate, see _FAINT_*)."""
     strong = [b for b in blobs if b.snr >= _MIN_SNR]
     if not strong:
         return []
     ref = float(np.median([b.contrast for b in strong]))
-    return [b for b in strong if b.contrast >= _MIN_CONTRAST_SHARE * ref]
+    ref_level = float(np.median([b.level for b in strong]))
+    return [b for b in strong if b.contrast >= _MIN_CONTRAST_SHARE * ref
+            or (b.contrast >= _FAINT_SHARE * ref and b.contrast >= _FAINT_DEPTH * b.level
+                and b.level >= _FAINT_LEVEL * ref_level)]
 
 
 # ----------------------------------------------------------------------------------------
 # grid ordering
 # ----------------------------------------------------------------------------------------
-def _order_grid(blobs: list[_Blob], board: Board) -> tuple[np.ndarray | None, str]:
-    """Board hole index -> blob index ((N,) int, -1 where missing), or (None, reason)."""
+def _order_grid(blobs: list[_Blob], board: Board, s: np.ndarray | None = None) -> tuple[np.ndarray | None, str]:
+    """Board hole index -> blob index ((N,) int, -1 where missing), or (None, reason).
+
+    s : the signal image (hole = high); with it a part of the grid is labelled too when the
+    grid's end is seen on one side of each short direction (:func:`_partial_offsets`).
+    """
     from scipy.spatial import cKDTree
 
     pts = np.array([b.centre for b in blobs])
@@ -509,11 +540,11 @@ def _order_grid(blobs: list[_Blob], board: Board) -> tuple[np.ndarray | None, st
         lat = _grow(int(seed), pts, areas, tree, board.n_points)
         if lat is None or len(lat) < 4:
             continue
-        order, msg = _canonical(lat, pts, board)
+        order, msg = _canonical(lat, pts, board, blobs=blobs, s=s)
         if order is not None:
             if best is None or np.sum(order >= 0) > np.sum(best >= 0):
                 best = order
-            if np.all(best >= 0):
+            if np.all(best >= 0) or np.sum(best >= 0) >= 0.9 * len(blobs):
                 break
             continue
         if len(lat) > largest and len(lat) >= 0.25 * board.n_points:
@@ -633,8 +664,13 @@ def _rectify_lattice(ij: np.ndarray) -> np.ndarray | None:
     return np.rint(np.linalg.solve(M, ij.T).T)
 
 
-def _canonical(lat: dict, pts: np.ndarray, board: Board):
-    """Map a grown lattice onto board indices, or (None, reason)."""
+def _canonical(lat: dict, pts: np.ndarray, board: Board, *, blobs: list[_Blob] | None = None,
+               s: np.ndarray | None = None):
+    """Map a grown lattice onto board indices, or (None, reason).
+
+    A lattice smaller than the board (plate partly out of view) is mapped when ``s`` and
+    ``blobs`` are given and :func:`_partial_offsets` finds the grid's end in view.
+    """
     ij = np.array(list(lat.keys()), float)
     idx = np.array(list(lat.values()), int)
     rect = _rectify_lattice(ij)
@@ -662,10 +698,16 @@ def _canonical(lat: dict, pts: np.ndarray, board: Board):
         if ni >= board.cols and nj >= board.rows or nj >= board.cols and ni >= board.rows:
             return None, (f"found a grid of {max(ni, nj)}x{min(ni, nj)} holes but the board has "
                           f"{board.cols}x{board.rows} (holes per row x per column): check the board spec")
-        return None, (f"only a {ni}x{nj} part of the {board.cols}x{board.rows} hole grid found "
-                      f"(board partly out of view, holes missed, or a wrong board spec)")
+        part = (f"only a {ni}x{nj} part of the {board.cols}x{board.rows} hole grid found "
+                f"(board partly out of view, holes missed, or a wrong board spec)")
+        if s is None or blobs is None:
+            return None, part
+        return _canonical_partial(np.column_stack([i, j]), idx, ni, nj, pts, board, blobs, s, part)
     if len(lat) < 0.8 * board.n_points:
-        return None, f"only {len(lat)} of {board.n_points} holes found"
+        n_view = board.n_points if s is None or blobs is None else _nodes_in_frame(
+            np.column_stack([i, j]), idx, ni, nj, pts, blobs, s.shape)
+        if len(lat) < 0.8 * n_view:
+            return None, f"only {len(lat)} of {board.n_points} holes found"
     best, best_score = None, -np.inf
     for x, y in options:
         Hb = _fit_homography(np.column_stack([x, y]), pts[idx])
@@ -682,13 +724,161 @@ def _canonical(lat: dict, pts: np.ndarray, board: Board):
     return order, ""
 
 
+def _rotations(board: Board, ni: int, nj: int):
+    """Ways a right-handed ni x nj lattice can lie on the board: (name, f(i, j) -> (x, y)
+    without offset, extent in x, extent in y); the four turns for a square grid, two for others."""
+    out = [("0", lambda i, j: (i, j), ni, nj), ("180", lambda i, j: (ni - 1 - i, nj - 1 - j), ni, nj),
+           ("90", lambda i, j: (nj - 1 - j, i), nj, ni), ("270", lambda i, j: (j, ni - 1 - i), nj, ni)]
+    return [o for o in out if o[2] <= board.cols and o[3] <= board.rows]
+
+
+def _nodes_in_frame(ij, idx, ni, nj, pts, blobs: list[_Blob], shape) -> int:
+    """How many nodes of an ni x nj lattice (fitted to the assigned blobs by one homography)
+    have their hole inside an image of ``shape``; ni * nj when the fit fails."""
+    Hl = _fit_homography(np.asarray(ij, float), pts[idx])
+    if Hl is None:
+        return ni * nj
+    gi, gj = np.meshgrid(np.arange(ni), np.arange(nj))
+    node_px = _apply_h(Hl, np.column_stack([gi.ravel(), gj.ravel()]).astype(float))
+    r_px = 2.0 * np.sqrt(np.median([np.linalg.eigvalsh(blobs[k].cov)[1] for k in idx]))
+    h_img, w_img = shape
+    return int(np.sum((node_px[:, 0] > r_px) & (node_px[:, 0] < w_img - 1 - r_px)
+                      & (node_px[:, 1] > r_px) & (node_px[:, 1] < h_img - 1 - r_px)))
+
+
+def _canonical_partial(ij, idx, ni, nj, pts, board: Board, blobs: list[_Blob], s, part_msg: str):
+    """Board indices for a part of the grid, or (None, reason).
+
+    The turn is chosen as for a whole grid (board +x along image +x, +y along +y). A hole
+    board has no markers, so where along a short direction the part sits is known only when
+    one end of the grid is seen: one step beyond the last seen row (column) on that side, the
+    predicted hole positions are (mostly) in the frame and none shows a hole (plate, or the
+    wall beyond the plate edge). The other side must not look like an end too. Anything
+    else (both ends, neither end seen) is ambiguous and nothing is labelled.
+    """
+    n_lat = len(idx)
+    if min(ni, nj) < 3 or n_lat < 9:
+        return None, part_msg
+    # holes expected: the nodes of the part whose hole lies inside the frame (the frame edge
+    # may cut a row obliquely)
+    n_view = _nodes_in_frame(ij, idx, ni, nj, pts, blobs, s.shape)
+    if n_lat < 0.8 * n_view:
+        return None, f"only {n_lat} of the {n_view} holes in view of the {ni}x{nj} part found"
+    best, best_score = None, -np.inf
+    for name, f, ex, ey in _rotations(board, ni, nj):
+        x, y = f(ij[:, 0], ij[:, 1])
+        Hb = _fit_homography(np.column_stack([x, y]).astype(float), pts[idx])
+        if Hb is None:
+            continue
+        cb = np.array([[(ex - 1) / 2, (ey - 1) / 2]])
+        u = _apply_h(Hb, cb + [0.5, 0])[0] - _apply_h(Hb, cb - [0.5, 0])[0]
+        v = _apply_h(Hb, cb + [0, 0.5])[0] - _apply_h(Hb, cb - [0, 0.5])[0]
+        score = u[0] / (np.linalg.norm(u) + 1e-12) + v[1] / (np.linalg.norm(v) + 1e-12)
+        if score > best_score:
+            best, best_score = (np.asarray(x), np.asarray(y), ex, ey), score
+    if best is None:
+        return None, part_msg
+    x, y, ex, ey = best
+    xy = np.column_stack([x, y]).astype(float)
+    cov = {(int(a), int(b)): blobs[k].cov for a, b, k in zip(x, y, idx)}
+    offs = []
+    for axis, extent, full in ((0, ex, board.cols), (1, ey, board.rows)):
+        if extent == full:
+            offs.append(0)
+            continue
+        low = _grid_end(s, xy, pts[idx], cov, axis, -1)
+        high = _grid_end(s, xy, pts[idx], cov, axis, extent)
+        # one end seen fixes the part; the other side is out of view, or shows holes the
+        # blob search missed (the grid goes on there, as it must); both ends seen is wrong
+        if low == "end" and high != "end":
+            offs.append(0)
+        elif high == "end" and low != "end":
+            offs.append(full - extent)
+        else:
+            what = "x (along a row)" if axis == 0 else "y (down a column)"
+            return None, (f"{part_msg}; which part is ambiguous in board {what}: the grid's end is "
+                          f"not seen on exactly one side")
+    bx, by = x + offs[0], y + offs[1]
+    order = -np.ones(board.n_points, int)
+    order[(by * board.cols + bx).astype(int)] = idx
+    return order, ""
+
+
+def _grid_end(s, xy, img_pts, cov: dict, axis: int, at: int) -> str:
+    """What lies one step beyond the seen part at board coordinate ``at`` along ``axis``:
+    ``"end"`` (every predicted hole there is in the frame and none looks like a hole),
+    ``"out"`` (most leave the frame, and none in it looks like a hole), or ``"unsure"``.
+
+    Positions come from a homography fitted to the three nearest seen rows (columns), so
+    lens distortion hardly matters over one step; each is tested with the ellipse of the
+    seen hole next to it (:func:`_holeness` relative to that hole's own).
+    """
+    nearest = xy[:, axis].max() if at > 0 else xy[:, axis].min()
+    sel = np.abs(xy[:, axis] - nearest) <= 2
+    H = _fit_homography(xy[sel], img_pts[sel]) if sel.sum() >= 4 else None
+    if H is None:
+        H = _fit_homography(xy, img_pts)
+    if H is None:
+        return "unsure"
+    other = np.unique(xy[:, 1 - axis]).astype(int)
+    n_in = n_out = 0
+    for o in other:
+        nb = (int(nearest), int(o)) if axis == 0 else (int(o), int(nearest))
+        if nb not in cov:
+            continue
+        q = np.array([[at, o]] if axis == 0 else [[o, at]], float)
+        c = _apply_h(H, q)[0]
+        ref = _holeness(s, img_pts[(xy[:, 0] == nb[0]) & (xy[:, 1] == nb[1])][0], cov[nb])
+        h = _holeness(s, c, cov[nb])
+        if h is None:
+            n_out += 1
+            continue
+        if ref is None or ref <= 0 or h > 0.3 * ref:
+            return "unsure"                 # a hole (missed) or unclear: do not guess
+        n_in += 1
+    # none of those in the frame is a hole: the grid ends here if most are in the frame
+    # (the frame edge may cut the last row's far end), it may go on out of view otherwise
+    if n_in >= 2 and n_in > n_out:
+        return "end"
+    if n_out > 0 and n_out >= n_in:
+        return "out"
+    return "unsure"
+
+
+def _holeness(s: np.ndarray, c: np.ndarray, cov: np.ndarray) -> float | None:
+    """How much an ellipse (centre c, hole second moments cov) at c looks like a hole in s
+    (hole = high): core mean minus the darkest eighth of the ring (1.35-2 radii) around it;
+    None when the ring leaves the frame. A hole gives its contrast, plate about 0, the wall
+    beyond the plate edge (ring partly wall) 0 or less."""
+    h, w = s.shape
+    Ci = np.linalg.inv(cov)
+    reach = 4.0 * np.sqrt(np.linalg.eigvalsh(cov)[1]) + 1
+    x0, x1 = int(np.floor(c[0] - reach)), int(np.ceil(c[0] + reach))
+    y0, y1 = int(np.floor(c[1] - reach)), int(np.ceil(c[1] + reach))
+    if x0 < 0 or y0 < 0 or x1 >= w or y1 >= h:
+        return None
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    dx, dy = xx - c[0], yy - c[1]
+    m = np.sqrt(np.maximum(Ci[0, 0] * dx * dx + 2 * Ci[0, 1] * dx * dy + Ci[1, 1] * dy * dy, 0)) / 2.0
+    patch = s[y0:y1 + 1, x0:x1 + 1]
+    core = m <= 0.6
+    ring = (m >= 1.35) & (m <= 2.0)
+    if core.sum() < 1 or ring.sum() < 8:
+        return None
+    sector = (np.floor((np.arctan2(dy[ring], dx[ring]) + np.pi) / (np.pi / 4)).astype(int)) % 8
+    vals = patch[ring]
+    levels = [np.median(vals[sector == k]) for k in range(8) if np.any(sector == k)]
+    return float(patch[core].mean() - max(levels))
+
+
 # ----------------------------------------------------------------------------------------
 # sub-pixel centres
 # ----------------------------------------------------------------------------------------
 def _refine_all(s: np.ndarray, blobs: list[_Blob], board: Board, kind: str,
                 amp: np.ndarray | None = None, *, edge: bool = False):
     """Soft-membership centroids (then edge fits): (N, 2) centres, (N,) contrast, (N,) bool
-    usable, number of holes where the edge fit failed and the centroid was kept."""
+    usable, number of holes where the edge fit failed and the centroid was kept, and
+    whether the wall level inside the holes was modelled as a plane (IR, decided per view)."""
     rho = board.pitch_mm / (board.hole_diameter_mm / 2.0)
     gap = rho - 2.0                       # edge-to-edge gap between holes, in radii
     win = 1.0 + _WINDOW_GAP_FRACTION[kind] * gap
@@ -696,30 +886,99 @@ def _refine_all(s: np.ndarray, blobs: list[_Blob], board: Board, kind: str,
     out = np.zeros((len(blobs), 2))
     contrast = np.zeros(len(blobs))
     ok = np.zeros(len(blobs), bool)
+    covs = [b.cov for b in blobs]
+    chi2 = np.zeros(len(blobs))
     fallbacks = 0
     for n, b in enumerate(blobs):
-        r_px = 2.0 * np.sqrt(np.linalg.eigvalsh(b.cov)[0])
-        w = min(max(win, 1.0 + _WINDOW_MIN_MARGIN_PX / max(r_px, 1e-9)), ring[0])
-        res = _soft_centroid(s, b.centre, b.cov, win=w, ring=ring, amp=amp, hole_plane=kind == "ir")
+        for _ in range(3):
+            r_px = 2.0 * np.sqrt(np.linalg.eigvalsh(covs[n])[0])
+            w = min(max(win, 1.0 + _WINDOW_MIN_MARGIN_PX / max(r_px, 1e-9)), ring[0])
+            res = _soft_centroid(s, b.centre, covs[n], win=w, ring=ring, amp=amp)
+            if res is None or kind != "ir":
+                break
+            # a blob thresholded much smaller (larger) than its hole: windows sized from it
+            # would cut the hole (take in plate); re-measure the size from the soft weights
+            cov_m = _weighted_cov(s, res[0], covs[n], ring)
+            if cov_m is None:
+                break
+            ratio = (np.linalg.det(cov_m) / np.linalg.det(covs[n])) ** 0.25     # radius ratio
+            if 0.85 < ratio < 1.18:
+                break
+            covs[n] = cov_m
         if res is not None:
-            out[n], contrast[n] = res
+            out[n], contrast[n], chi2[n] = res
             ok[n] = True
-            if edge:
-                c = _edge_fit(s, out[n], b.cov, ring[1])
-                if c is None:
-                    fallbacks += 1
-                else:
-                    out[n] = c
-    return out, contrast, ok, fallbacks
+    # IR: is the wall seen through the holes graded (a bright wall close behind)? Decided
+    # for the whole view, where the per-hole gradients add up: sum of chi2 (2 dof each)
+    # against its 0.1 % quantile; then every hole's wall level is a plane
+    wall_gradient = False
+    if kind == "ir" and ok.any():
+        from scipy.stats import chi2 as chi2_dist
+
+        n_ok = int(ok.sum())
+        wall_gradient = bool(chi2[ok].sum() > chi2_dist.ppf(0.999, 2 * n_ok))
+    for n, b in enumerate(blobs):
+        if not ok[n]:
+            continue
+        if wall_gradient:
+            r_px = 2.0 * np.sqrt(np.linalg.eigvalsh(covs[n])[0])
+            w = min(max(win, 1.0 + _WINDOW_MIN_MARGIN_PX / max(r_px, 1e-9)), ring[0])
+            res = _soft_centroid(s, b.centre, covs[n], win=w, ring=ring, amp=amp, hole_plane=True)
+            if res is not None:
+                out[n], contrast[n] = res[:2]
+        if edge:
+            c = _edge_fit(s, out[n], covs[n], ring[1], wall_gradient=wall_gradient)
+            if c is None:
+                fallbacks += 1
+            else:
+                out[n] = c
+    return out, contrast, ok, fallbacks, wall_gradient
 
 
-def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) -> np.ndarray | None:
+def _weighted_cov(s: np.ndarray, c: np.ndarray, cov: np.ndarray, ring: tuple[float, float]):
+    """Second moments (2, 2) of the soft hole membership around c (plate level a plane
+    fitted to the ring, hole level the core median, window halfway to the ring), or None."""
+    h, w = s.shape
+    Ci = np.linalg.inv(cov)
+    reach = 2.0 * ring[1] * np.sqrt(np.linalg.eigvalsh(cov)[1]) + 2
+    x0, x1 = int(np.floor(c[0] - reach)), int(np.ceil(c[0] + reach))
+    y0, y1 = int(np.floor(c[1] - reach)), int(np.ceil(c[1] + reach))
+    if x0 < 0 or y0 < 0 or x1 >= w or y1 >= h:
+        return None
+    patch = s[y0:y1 + 1, x0:x1 + 1]
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(float)
+    dx, dy = xx - c[0], yy - c[1]
+    m = np.sqrt(np.maximum(Ci[0, 0] * dx * dx + 2 * Ci[0, 1] * dx * dy + Ci[1, 1] * dy * dy, 0)) / 2.0
+    rmask, cmask, wmask = (m >= ring[0]) & (m <= ring[1]), m <= 0.5, m <= 0.5 * (1.0 + ring[0])
+    if rmask.sum() < 6 or cmask.sum() < 1:
+        return None
+    A = np.column_stack([np.ones(rmask.sum()), dx[rmask], dy[rmask]])
+    coef, *_ = np.linalg.lstsq(A, patch[rmask], rcond=None)
+    plate = coef[0] + coef[1] * dx[wmask] + coef[2] * dy[wmask]
+    delta = np.median(patch[cmask]) - plate
+    if np.median(delta) <= 0:
+        return None
+    wt = np.clip((patch[wmask] - plate) / np.where(delta > 1e-12, delta, 1e-12), 0.0, 1.0)
+    if wt.sum() <= 1.0:
+        return None
+    d = np.column_stack([dx[wmask], dy[wmask]])
+    cw = (wt[:, None] * d).sum(axis=0) / wt.sum()
+    d = d - cw
+    M = (wt[:, None, None] * d[:, :, None] * d[:, None, :]).sum(axis=0) / wt.sum()
+    if np.linalg.det(M) <= 0:
+        return None
+    return M
+
+
+def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float, *,
+              wall_gradient: bool = False) -> np.ndarray | None:
     """Centre of a least-squares fit of a blurred ellipse to one hole (None if it fails).
 
     Model, inside ``reach_r`` hole radii: ``I = P + (W - P) Phi(d / sigma)`` with P a plane
-    (the plate), W a plane (the wall seen through the hole: a bright wall close behind has
-    a gradient that a constant level turns into a centre shift), d the distance to the
-    ellipse edge along the ray from the centre and Phi the normal CDF; 12 parameters. The model is point-symmetric about its
+    (the plate), W the wall level (with ``wall_gradient`` a plane: a bright wall close
+    behind has a gradient that a constant level turns into a centre shift; off by default,
+    two more parameters add noise), d the distance to the ellipse edge along the ray from
+    the centre and Phi the normal CDF; 10 (12) parameters. The model is point-symmetric about its
     centre, so perspective-free blur and window placement do not bias it; it weighs the edge
     pixels, where the centre information is, instead of the whole window.
     """
@@ -784,7 +1043,12 @@ def _edge_fit(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, reach_r: float) ->
         return J
 
     try:
-        fit = least_squares(resid, p0, jac=jac, method="lm", x_scale="jac", max_nfev=400)
+        if wall_gradient:
+            fit = least_squares(resid, p0, jac=jac, method="lm", x_scale="jac", max_nfev=400)
+        else:                                # the wall plane's slopes held at 0
+            fit = least_squares(lambda q: resid(np.r_[q, 0.0, 0.0]), p0[:10],
+                                jac=lambda q: jac(np.r_[q, 0.0, 0.0])[:, :10], method="lm",
+                                x_scale="jac", max_nfev=400)
     except (ValueError, np.linalg.LinAlgError):
         return None
     shift = fit.x[:2]
@@ -801,8 +1065,10 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
 
     cov : (2, 2) second moments of the hole; a filled ellipse has its edge at Mahalanobis
     distance 2. win / ring : window and plate-ring radii in hole radii.
-    hole_plane : the hole level a plane fitted to the core (IR: a bright wall close behind
-    the plate has a gradient across a hole) instead of the core's median.
+    hole_plane : the hole level a plane fitted to the core instead of the core's median (a
+    bright wall close behind the plate has a gradient across a hole).
+    Returns (centre, contrast, chi2 of the core's gradient against its noise (2 dof; 0 when
+    the core is too small to tell)).
     amp : for depth, the amplitude image of the same sensor. A mixed pixel's depth is the
     amplitude-weighted mean, u = rho f / (1 - f + rho f) with rho = wall / plate amplitude,
     so the covered fraction is f = u / (rho (1 - u) + u), which is linear in area again.
@@ -819,6 +1085,7 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
     apatch = amp[y0:y1 + 1, x0:x1 + 1] if amp is not None else None
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(float)
     contrast = 0.0
+    chi2 = 0.0
     for _ in range(iterations):
         dx, dy = xx - c[0], yy - c[1]
         m = np.sqrt(Ci[0, 0] * dx * dx + 2 * Ci[0, 1] * dx * dy + Ci[1, 1] * dy * dy) / 2.0
@@ -835,12 +1102,17 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
         if good.sum() >= 6:
             coef, *_ = np.linalg.lstsq(A[good], vals[good], rcond=None)
         plate = coef[0] + coef[1] * dx + coef[2] * dy
-        if hole_plane and cmask.sum() >= 12:   # the wall's own gradient inside the hole
+        hole = np.median(patch[cmask])
+        if cmask.sum() >= 12:                # the wall's own gradient inside the hole
             Ac = np.column_stack([np.ones(cmask.sum()), dx[cmask], dy[cmask]])
             hc, *_ = np.linalg.lstsq(Ac, patch[cmask], rcond=None)
-            hole = hc[0] + hc[1] * dx + hc[2] * dy
-        else:
-            hole = np.median(patch[cmask])
+            rc = patch[cmask] - Ac @ hc
+            var = float(rc @ rc) / max(cmask.sum() - 3, 1) + 1e-24
+            N = Ac.T @ Ac
+            G = N[1:, 1:] - np.outer(N[1:, 0], N[0, 1:]) / N[0, 0]
+            chi2 = float(hc[1:] @ G @ hc[1:]) / var          # the gradient against its noise
+            if hole_plane:
+                hole = hc[0] + hc[1] * dx + hc[2] * dy
         delta = hole - plate
         if np.median(delta[cmask]) <= 0:
             return None
@@ -860,7 +1132,7 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
         contrast = float(np.median(delta[cmask]) / (abs(coef[0]) + 1e-12))
         if done:
             break
-    return c, contrast
+    return c, contrast, chi2
 
 
 def _linearize_mixing(u, apatch, A, rmask, cmask, wmask, dx, dy):
