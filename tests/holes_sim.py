@@ -347,3 +347,49 @@ def opencv_correct(points: np.ndarray | None, truth_px: np.ndarray, tol_px: floa
     d = np.linalg.norm(points[:, None] - truth_px[None], axis=2)
     j = d.argmin(axis=1)
     return bool(len(set(j.tolist())) == len(truth_px) and d[np.arange(len(j)), j].max() < tol_px)
+
+
+def compare(n: int = 16, seed: int = 0, conditions=None) -> list[dict]:
+    """Per condition: views found by tofcal (ids all right) and by OpenCV, tofcal's median
+    centre error (corrected / uncorrected), mean holes per found view, and the errors."""
+    from tofcal.detect.holes import detect_holes_ir
+
+    board = Board.parse(BOARD_SPEC)
+    rows = []
+    for cond in conditions or CONDITIONS:
+        views = make_views(cond, n, seed=seed)
+        n_t = n_cv = n_wrong = 0
+        err, err_u, pts, msgs = [], [], [], []
+        for v in views:
+            det = detect_holes_ir(v.ir, board)
+            n_cv += opencv_correct(opencv_grid(v.ir, board), v.truth_px)
+            if not det.found:
+                msgs.append(det.error)
+                continue
+            d = np.linalg.norm(det.points_px[:, None] - v.truth_px[None], axis=2)
+            if not np.array_equal(d.argmin(axis=1), det.ids):
+                n_wrong += 1
+                continue
+            n_t += 1
+            e = d[np.arange(det.n_points), det.ids]
+            eu = np.linalg.norm(np.array(det.quality["points_px_uncorrected"]) - v.truth_px[det.ids], axis=1)
+            err.append(np.median(e))
+            err_u.append(np.median(eu))
+            pts.append(det.n_points)
+        rows.append({"condition": cond, "n": n, "tofcal": n_t, "opencv": n_cv, "mislabelled": n_wrong,
+                     "median_px": float(np.median(err)) if err else None,
+                     "median_uncorrected_px": float(np.median(err_u)) if err_u else None,
+                     "holes_per_view": float(np.mean(pts)) if pts else 0.0, "errors": msgs})
+    return rows
+
+
+if __name__ == "__main__":
+    import sys
+
+    for r in compare(int(sys.argv[1]) if len(sys.argv) > 1 else 16):
+        med = "-" if r["median_px"] is None else f"{r['median_px']:.4f} ({r['median_uncorrected_px']:.4f})"
+        print(f"{r['condition']:8s} tofcal {r['tofcal']:2d}/{r['n']} (mislabelled {r['mislabelled']}) "
+              f"OpenCV {r['opencv']:2d}/{r['n']}  median px corrected (uncorrected) {med}  "
+              f"holes/view {r['holes_per_view']:.1f}", flush=True)
+        for m in r["errors"]:
+            print("    ", m)

@@ -437,12 +437,16 @@ def test_occluded_holes_and_board_out_of_view():
     assert det.found, det.error
     assert det.quality["n_missing"] == 3 and not {18, 27, 45} & set(det.ids.tolist())
     assert _errors(det, truth).max() < 0.1
-    # a whole row out of the image: never a guessed grid
+    # a whole row out of the image: the part in view, labelled right (the grid's top end,
+    # plate edge and wall beyond it, is in view), never a guessed grid (the ambiguous case:
+    # tests/test_holes_ir.py)
     R, t = pose(tilt_y=25.0, off=(0.0, 450.0))
     truth = truth_px(K_TOF, R, t)
     assert (truth[:, 1] > 239.5).sum() >= 8
     det = detect_holes_ir(render(K_TOF, R, t, (320, 240), kind="ir", noise=0.005, ss=4), BOARD, view="9")
-    assert not det.found and "part of the 8x8 hole grid" in det.error, det.error
+    assert det.found, det.error
+    assert det.n_points < BOARD.n_points and np.all(truth[det.ids, 1] < 239.5)
+    assert _errors(det, truth).max() < 0.1
 
 
 def test_refine_moments_and_edge_agree():
