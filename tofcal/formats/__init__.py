@@ -320,6 +320,45 @@ def load_any(path: str | os.PathLike, *, camera: str | None = None,
         raise InputError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a folder, expected a calibration file")
+    try:
+        d = _load_any(path, camera=camera, stereo_names=stereo_names)
+    except InputError:
+        raise
+    except Exception as e:  # a value of the file the format reader did not expect (a word, NaN, a
+        # wrong shape, an OpenCV assertion): still a property of the file, so one line naming it
+        msg = " ".join(str(e).split())[:160]
+        raise InputError(f"{path}: malformed calibration file ({type(e).__name__}: {msg})") from e
+    if d.get("source_format") != "tofcal":
+        _check_read_values(d, path)
+    return d
+
+
+def _check_read_values(d: dict[str, Any], path: Path) -> None:
+    """InputError naming ``path`` unless the cameras a format reader produced hold finite
+    numbers, a positive image size (when known) and a known lens model; validate() of the
+    results schema does the same for a tofcal file."""
+    from .results import MAX_IMAGE_SIDE_PX
+
+    cams = d.get("cameras")
+    if not isinstance(cams, dict) or not cams:
+        raise InputError(f"{path}: no camera found; {_SNIFF_HINT}")
+    for name, c in cams.items():
+        for k in ("K", "dist"):
+            if not np.all(np.isfinite(np.asarray(c.get(k, []), float))):
+                raise InputError(f"{path}: camera {name!r}: {k} must be finite numbers (NaN or inf found)")
+        size = c.get("image_size")
+        if size is not None and (len(size) != 2 or min(size) < 1 or max(size) > MAX_IMAGE_SIDE_PX):
+            raise InputError(f"{path}: camera {name!r}: image size {size} is not a positive width and height")
+    ext = (d.get("extrinsics") or {}).get("tof_to_rgb")
+    if ext is not None and not np.all(np.isfinite(np.asarray(ext.get("t_mm", []), float))):
+        raise InputError(f"{path}: the stereo translation must be finite numbers (NaN or inf found)")
+    for name, c in cams.items():
+        e = c.get("extrinsics")
+        if isinstance(e, dict) and not np.all(np.isfinite(np.asarray(e.get("t_mm", []), float))):
+            raise InputError(f"{path}: camera {name!r}: the translation must be finite numbers (NaN or inf found)")
+
+
+def _load_any(path: Path, *, camera: str | None, stereo_names: tuple[str, str] | None) -> dict[str, Any]:
     names = tuple(stereo_names) if stereo_names else STEREO_ORDER
     ext = path.suffix.lower()
     if ext == ".mat":
@@ -354,7 +393,7 @@ def load_any(path: str | os.PathLike, *, camera: str | None = None,
             return d
         from . import opencv
 
-        return opencv.read_opencv_dict(opencv.from_json_value(d), path, camera=camera, stereo_names=names)
+        return opencv.read_opencv_dict(opencv.from_json_value(d, path), path, camera=camera, stereo_names=names)
     if stripped.startswith("%YAML") or stripped.startswith("<?xml") or ext == ".xml":
         from . import opencv
 
@@ -381,7 +420,7 @@ def load_any(path: str | os.PathLike, *, camera: str | None = None,
         return ros.read_camera_info_dict(d, path, camera=camera, text=text)
     from . import opencv
 
-    return opencv.read_opencv_dict(opencv.from_json_value(d), path, camera=camera, stereo_names=names)
+    return opencv.read_opencv_dict(opencv.from_json_value(d, path), path, camera=camera, stereo_names=names)
 
 
 def load_camera(path: str | os.PathLike, camera: str = "tof", *,

@@ -47,28 +47,62 @@ _MEAN_KEYS = ("mean_error_px", "mean_px", "mean_reprojection_error")
 # --------------------------------------------------------------------------------------
 # turning files into plain python values
 
-def from_json_value(v: Any) -> Any:
+def _opencv_matrix(data: Any, rows: Any, cols: Any, sizes: Any, dt: Any, path: Any) -> np.ndarray:
+    """An ``opencv-matrix`` (rows, cols, dt, data) or ``opencv-nd-matrix`` (sizes) as an array;
+    InputError naming ``path`` when the data are not numbers or do not fill the shape. Built
+    here rather than by cv2.FileNode.mat(), which asserts (or, with a ``rows`` and no
+    ``cols``, overruns its buffer) on such a file."""
+    where = f"{path}: an opencv-matrix"
+    if not isinstance(data, (list, tuple, np.ndarray)) or any(isinstance(x, (str, bytes, list, dict, bool))
+                                                              or x is None for x in np.ravel(
+                                                                  np.asarray(data, dtype=object))):
+        raise InputError(f"{where} must hold a list of numbers in 'data'")
+    a = np.asarray(data, dtype=float).reshape(-1)
+
+    def count(x: Any, key: str) -> int:
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(x) or x < 0 or x != int(x) or x > 1e9:
+            raise InputError(f"{where}: '{key}' must be a whole number >= 0, got {str(x)[:40]}")
+        return int(x)
+
+    channels = 1
+    if isinstance(dt, str) and dt[:1].isdigit():
+        channels = count(int("".join(c for c in dt if c.isdigit()) or 1), "dt")
+    if rows is not None or cols is not None:
+        if rows is None or cols is None:
+            raise InputError(f"{where} needs both 'rows' and 'cols'")
+        shape = (count(rows, "rows"), count(cols, "cols")) + ((channels,) if channels > 1 else ())
+    else:
+        if not isinstance(sizes, (list, tuple)) or not sizes:
+            sizes = [a.size]
+        shape = tuple(count(x, "sizes") for x in sizes)
+    if int(np.prod(shape)) != a.size:
+        raise InputError(f"{where} of shape {'x'.join(map(str, shape))} holds {a.size} values")
+    return a.reshape(shape)
+
+
+def from_json_value(v: Any, path: Any = "") -> Any:
     """JSON/YAML values -> python, with OpenCV ``{"type_id": "opencv-matrix", ...}`` as arrays."""
     if isinstance(v, dict):
         if v.get("type_id") in ("opencv-matrix", "opencv-nd-matrix") and "data" in v:
-            data = np.asarray(v["data"], dtype=float)
-            if "rows" in v and "cols" in v:
-                return data.reshape(int(v["rows"]), int(v["cols"]))
-            return data.reshape(tuple(int(s) for s in v.get("sizes", [data.size])))
-        return {k: from_json_value(x) for k, x in v.items()}
+            return _opencv_matrix(v["data"], v.get("rows"), v.get("cols"), v.get("sizes"), v.get("dt"), path)
+        return {k: from_json_value(x, path) for k, x in v.items()}
     if isinstance(v, list):
-        return [from_json_value(x) for x in v]
+        return [from_json_value(x, path) for x in v]
     return v
 
 
-def _node_value(n: Any) -> Any:
+def _node_value(n: Any, path: Any = "") -> Any:
     if n.isMap():
         keys = tuple(n.keys())
         if "data" in keys and ("rows" in keys or "sizes" in keys) and "dt" in keys:
-            return np.asarray(n.mat(), dtype=float)
-        return {k: _node_value(n.getNode(k)) for k in keys}
+            def child(k: str) -> Any:
+                return _node_value(n.getNode(k), path) if k in keys else None
+
+            return _opencv_matrix(child("data"), child("rows"), child("cols"), child("sizes"), child("dt"), path)
+        return {k: _node_value(n.getNode(k), path) for k in keys}
     if n.isSeq():
-        return [_node_value(n.at(i)) for i in range(n.size())]
+        return [_node_value(n.at(i), path) for i in range(n.size())]
     if n.isInt():
         return int(n.real())
     if n.isReal():
@@ -91,7 +125,7 @@ def filestorage_to_dict(text: str, path: str | os.PathLike) -> dict[str, Any]:
         raise InputError(f"{path}: not a readable OpenCV FileStorage file")
     try:
         root = fs.root()
-        return {k: _node_value(root.getNode(k)) for k in root.keys()}
+        return {k: _node_value(root.getNode(k), path) for k in root.keys()}
     finally:
         fs.release()
 
@@ -278,7 +312,7 @@ def read_opencv(path: str | os.PathLike, **kw: Any) -> dict[str, Any]:
         import json
 
         try:
-            d = from_json_value(json.loads(text))
+            d = from_json_value(json.loads(text), path)
         except json.JSONDecodeError as e:
             raise InputError(f"{path}: not valid JSON at line {e.lineno}: {e.msg}") from None
     else:

@@ -25,6 +25,8 @@ SCHEMA_VERSION = 2
 READ_VERSIONS = (1, 2)
 KINDS = ("single", "stereo", "truth", "rig")
 CAMERA_KINDS = ("color", "tof")
+#: the largest image side a results file may declare (px): larger is a corrupted number
+MAX_IMAGE_SIDE_PX = 1_000_000
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -218,8 +220,10 @@ def _check_camera_values(cam: dict[str, Any], what: str) -> None:
     from ..camera import LENS_MODELS
 
     size, K, dist = (np.asarray(cam[k], float) for k in ("image_size", "K", "dist"))
-    if not np.all(np.isfinite(size)) or np.any(size < 1) or np.any(size != np.round(size)):
-        raise InputError(f"{what}.image_size' must be two positive whole numbers, got {cam['image_size']}")
+    if (not np.all(np.isfinite(size)) or np.any(size < 1) or np.any(size != np.round(size))
+            or np.any(size > MAX_IMAGE_SIDE_PX)):
+        raise InputError(f"{what}.image_size' must be two positive whole numbers (at most "
+                         f"{MAX_IMAGE_SIDE_PX}), got {cam['image_size']}")
     for k, a in (("K", K), ("dist", dist)):
         if not np.all(np.isfinite(a)):
             raise InputError(f"{what}.{k}' must be finite numbers (NaN or inf found)")
@@ -228,7 +232,7 @@ def _check_camera_values(cam: dict[str, Any], what: str) -> None:
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
         raise InputError(f"{what}.K' is not a camera matrix (rows [fx s cx], [0 fy cy], [0 0 1])")
     lm = cam.get("lens_model")
-    if lm is not None and lm not in LENS_MODELS:
+    if lm is not None and (not isinstance(lm, str) or lm not in LENS_MODELS):
         raise InputError(f"{what}.lens_model': unknown lens model {lm!r}; known: {', '.join(LENS_MODELS)}")
 
 
@@ -301,6 +305,224 @@ def _check_rig(d: dict[str, Any], source: str) -> None:
             raise InputError(f"{source}: missing field 'cameras.{name}.extrinsics'")
 
 
+# --- the optional fields (docs/results-format.md): checked when present, so that every
+# consumer (report, export, gates, priors) may trust their types and shapes
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _number_or_null(value: Any, what: str) -> None:
+    """A statistic: a number (NaN allowed: 'not computed') or null."""
+    if value is not None and not _is_number(value):
+        raise InputError(f"{what} must be a number, got {str(value)[:60]}")
+
+
+def _has_non_number(value: Any) -> bool:
+    """A list (nested) holding anything but numbers: null, true, a string (np.asarray would
+    turn null into NaN and "1.5" into 1.5)."""
+    if isinstance(value, list):
+        return any(_has_non_number(x) for x in value)
+    return not _is_number(value)
+
+
+def _array(value: Any, shape: tuple[int | None, ...], what: str, *, finite: bool = False) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (None: any length in that axis); InputError
+    ``what ...`` otherwise (and for NaN / inf when ``finite``)."""
+    if isinstance(value, (str, bytes, dict, bool)) or value is None or _has_non_number(value):
+        raise InputError(f"{what} must be numbers, got {str(value)[:60]}")
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{what} must be numbers, got {str(value)[:60]}") from None
+    if a.size == 0 and len(shape) > 1 and shape[0] is None:
+        a = a.reshape((0,) + tuple(n or 0 for n in shape[1:]))
+    if a.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, a.shape)):
+        want = "x".join("N" if n is None else str(n) for n in shape)
+        raise InputError(f"{what} must be {want} numbers, got shape {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        raise InputError(f"{what} must be finite numbers (NaN or inf found)")
+    return a
+
+
+def _object(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise InputError(f"{what} must be an object, got {str(value)[:60]}")
+    return value
+
+
+def _list(value: Any, what: str) -> list[Any]:
+    if not isinstance(value, list):
+        raise InputError(f"{what} must be a list, got {str(value)[:60]}")
+    return value
+
+
+def _check_std(std: Any, what: str) -> None:
+    if std is None:
+        return
+    std = _object(std, what)
+    for k in ("fx", "fy", "cx", "cy", "skew"):
+        if k in std and not _is_number(std[k]):  # a standard error is absent, never null
+            raise InputError(f"{what[:-1]}.{k}' must be a number, got {str(std[k])[:60]}")
+    if "dist" in std:
+        _array(std["dist"], (None,), f"{what[:-1]}.dist'")
+
+
+def _check_per_view(pv: Any, what: str) -> None:
+    for i, p in enumerate(_list(pv, what)):
+        w = f"{what[:-1]}[{i}]"
+        p = _object(p, w + "'")
+        for k in ("rms_px", "mean_px"):
+            _number_or_null(p.get(k), f"{w}.{k}'")
+        for k in ("n_points", "n_rejected"):
+            v = p.get(k)
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+                raise InputError(f"{w}.{k}' must be a count (a whole number >= 0), got {str(v)[:60]}")
+        if not isinstance(p.get("excluded", False), bool):
+            raise InputError(f"{w}.excluded' must be true or false, got {str(p['excluded'])[:60]}")
+        if "view" in p and not isinstance(p["view"], (str, int)):
+            raise InputError(f"{w}.view' must be a view name, got {str(p['view'])[:60]}")
+
+
+def _check_depth_model(dm: Any, what: str) -> None:
+    dm = _object(dm, what)
+    for k in ("scale", "offset_mm"):
+        _number_or_null(dm.get(k), f"{what[:-1]}.{k}'")
+    if "kind" in dm and not isinstance(dm["kind"], str):
+        raise InputError(f"{what[:-1]}.kind' must be a model name, got {str(dm['kind'])[:60]}")
+    if dm.get("std") is not None:
+        for k, v in _object(dm["std"], f"{what[:-1]}.std'").items():
+            _number_or_null(v, f"{what[:-1]}.std.{k}'")
+    if dm.get("valid_range_mm") is not None:
+        _array(dm["valid_range_mm"], (2,), f"{what[:-1]}.valid_range_mm'")
+
+
+def _check_depth_kind(kind: Any, what: str) -> None:
+    if kind is not None and kind not in ("z", "radial"):
+        raise InputError(f"{what} must be 'z' or 'radial', got {str(kind)[:60]}")
+
+
+def _check_camera_optional(cam: dict[str, Any], what: str) -> None:
+    """``what`` ends in the open quote of the camera's field name (``field 'cameras.rgb``)."""
+    for k in ("rms_px", "mean_px", "sigma_px"):
+        _number_or_null(cam.get(k), f"{what}.{k}'")
+    _check_std(cam.get("std"), f"{what}.std'")
+    if cam.get("per_view") is not None:
+        _check_per_view(cam["per_view"], f"{what}.per_view'")
+    if cam.get("depth_model") is not None:
+        _check_depth_model(cam["depth_model"], f"{what}.depth_model'")
+    _check_depth_kind(cam.get("depth_kind"), f"{what}.depth_kind'")
+    ext = cam.get("extrinsics")
+    if isinstance(ext, dict):
+        _check_ext_optional(ext, f"{what}.extrinsics")
+
+
+def _check_ext_optional(ext: dict[str, Any], what: str) -> None:
+    """The std and rvec of an extrinsics block (``what`` without the closing quote)."""
+    for k in ("rvec", "std_rvec_deg", "std_t_mm"):
+        if ext.get(k) is not None:
+            _array(ext[k], (3,), f"{what}.{k}'")
+    _number_or_null(ext.get("std_rotation_deg"), f"{what}.std_rotation_deg'")
+    if ext.get("std") is not None:
+        std = _object(ext["std"], f"{what}.std'")
+        for k in ("rvec", "t_mm"):
+            if k in std:  # the exporters write them whenever the key is there
+                _array(std[k], (3,), f"{what}.std.{k}'")
+
+
+def _check_residual_entries(entries: Any, what: str, *, depth: bool = False) -> None:
+    for i, e in enumerate(_list(entries, what)):
+        w = f"{what[:-1]}[{i}]"
+        e = _object(e, w + "'")
+        if depth:
+            n = [len(_array(e[k], (None,), f"{w}.{k}'")) for k in ("distance_mm", "residual_mm") if k in e]
+        else:
+            n = [len(_array(e[k], (None, 2), f"{w}.{k}'")) for k in ("points_px", "residuals_px") if k in e]
+            if e.get("inlier") is not None:
+                inl = _list(e["inlier"], f"{w}.inlier'")
+                if not all(isinstance(x, bool) for x in inl):
+                    raise InputError(f"{w}.inlier' must be a list of true / false")
+                n.append(len(inl))
+            if e.get("ids") is not None:
+                ids = _array(e["ids"], (None,), f"{w}.ids'", finite=True)
+                if np.any(ids < 0) or np.any(ids != np.round(ids)) or np.any(ids > 1e9):
+                    raise InputError(f"{w}.ids' must be board point indices (whole numbers >= 0)")
+                n.append(len(ids))
+        if len(set(n)) > 1:
+            raise InputError(f"{w}': its arrays differ in length ({', '.join(map(str, n))})")
+
+
+def _check_views(views: Any, source: str) -> None:
+    for i, v in enumerate(_list(views, f"{source}: field 'views'")):
+        w = f"{source}: field 'views[{i}]"
+        v = _object(v, w + "'")
+        for k, val in v.items():
+            if k.startswith("R_") and k.endswith("_board"):
+                _array(val, (3, 3), f"{w}.{k}'")
+            elif k.startswith("t_") and k.endswith("_board_mm"):
+                _array(val, (3,), f"{w}.{k}'")
+        if v.get("cameras") is not None and not (isinstance(v["cameras"], list)
+                                                and all(isinstance(c, str) for c in v["cameras"])):
+            raise InputError(f"{w}.cameras' must be a list of camera names")
+        if v.get("sigma") is not None:
+            for k, val in _object(v["sigma"], f"{w}.sigma'").items():
+                _number_or_null(val, f"{w}.sigma.{k}'")
+
+
+def _check_optional(d: dict[str, Any], source: str) -> None:
+    """Types and shapes of the optional fields that the report and the exporters read."""
+    f = f"{source}: field '"
+    for name, cam in d["cameras"].items():
+        _check_camera_optional(cam, f"{f}cameras.{name}")
+    if d.get("depth_model") is not None:
+        _check_depth_model(d["depth_model"], f"{f}depth_model'")
+    _check_depth_kind(d.get("depth_kind"), f"{f}depth_kind'")
+    ext = d.get("extrinsics")
+    if ext is not None:
+        ext = _object(ext, f"{f}extrinsics'")
+        if ext.get("tof_to_rgb") is not None:
+            pair = _object(ext["tof_to_rgb"], f"{f}extrinsics.tof_to_rgb'")
+            if "R" in pair:
+                _check_rotation(pair["R"], f"{f}extrinsics.tof_to_rgb.R'")
+            if "t_mm" in pair:
+                _array(pair["t_mm"], (3,), f"{f}extrinsics.tof_to_rgb.t_mm'", finite=True)
+            _check_ext_optional(pair, f"{f}extrinsics.tof_to_rgb")
+    for block in ("stereo", "rig_stats"):
+        if d.get(block) is not None:
+            b = _object(d[block], f"{f}{block}'")
+            for k in ("rms_px", "mean_px"):
+                _number_or_null(b.get(k), f"{f}{block}.{k}'")
+            dr = b.get("depth_residual_mm")
+            if isinstance(dr, dict):
+                for k, v in dr.items():
+                    _number_or_null(v, f"{f}{block}.depth_residual_mm.{k}'")
+            else:
+                _number_or_null(dr, f"{f}{block}.depth_residual_mm'")
+    if d.get("views") is not None:
+        _check_views(d["views"], source)
+    if d.get("residuals") is not None:
+        for cam, entries in _object(d["residuals"], f"{f}residuals'").items():
+            if entries is not None:
+                _check_residual_entries(entries, f"{f}residuals.{cam}'")
+    dr = d.get("depth_residuals")
+    if isinstance(dr, dict):
+        for cam, entries in dr.items():
+            if entries is not None:
+                _check_residual_entries(entries, f"{f}depth_residuals.{cam}'", depth=True)
+    elif dr is not None:
+        _check_residual_entries(dr, f"{f}depth_residuals'", depth=True)
+    if d.get("board") is not None:
+        b = _object(d["board"], f"{f}board'")
+        if b.get("spec") is not None and not isinstance(b["spec"], str):
+            raise InputError(f"{f}board.spec' must be a board spec string, got {str(b['spec'])[:60]}")
+    for block in ("solve", "provenance", "source"):
+        if d.get(block) is not None:
+            _object(d[block], f"{f}{block}'")
+    warns = (d.get("solve") or {}).get("warnings")
+    if warns is not None:
+        _list(warns, f"{f}solve.warnings'")
+
+
 def validate(d: Any, source: str = "results") -> dict[str, Any]:
     """Check a results dict against schema version 1 or 2; InputError names what is wrong.
 
@@ -348,6 +570,7 @@ def validate(d: Any, source: str = "results") -> dict[str, Any]:
             _check_numbers(ext[k], shape, f"{source}: field 'extrinsics.tof_to_rgb.{k}'")
     if v >= 2:
         _check_rig(d, source)
+    _check_optional(d, source)
     return d
 
 
