@@ -28,6 +28,8 @@ CHECKER_FORM = "checkerboard:COLSxROWS:SQUARE_MM[:PLATE_WxH_MM] (inner corners, 
 HOLES_FORM = "holes:COLSxROWS:PITCH_MM:DIAMETER_MM:PLATE_WxH_MM (e.g. holes:8x8:70:40:800x600)"
 
 _NUM = r"(\d+(?:\.\d+)?)"
+#: more points per side than any printable board: a corrupted spec (and a huge allocation)
+MAX_POINTS_PER_SIDE = 1000
 _CHECKER_RE = re.compile(rf"^checkerboard:(\d+)x(\d+):{_NUM}(?::{_NUM}x{_NUM})?$")
 _HOLES_RE = re.compile(rf"^holes:(\d+)x(\d+):{_NUM}:{_NUM}:{_NUM}x{_NUM}$")
 
@@ -55,6 +57,11 @@ class Board:
             raise InputError(f"unknown board kind {self.kind!r}; expected checkerboard or holes")
         if self.cols < 2 or self.rows < 2:
             raise InputError(f"board needs at least 2x2 points, got {self.cols}x{self.rows}")
+        if self.cols > MAX_POINTS_PER_SIDE or self.rows > MAX_POINTS_PER_SIDE:
+            raise InputError(f"board of {self.cols}x{self.rows} points: at most {MAX_POINTS_PER_SIDE} per side")
+        if not all(np.isfinite(x) for x in (self.pitch_mm, self.hole_diameter_mm, *self.plate_mm)):
+            raise InputError(f"board sizes must be finite numbers, got pitch {self.pitch_mm}, hole "
+                             f"{self.hole_diameter_mm}, plate {self.plate_mm}")
         if self.kind == "checkerboard" and (self.cols < 3 or self.rows < 3):
             raise InputError(f"a checkerboard needs at least 3x3 inner corners (OpenCV's detectors), got "
                              f"{self.cols}x{self.rows} (the spec counts inner corners, not squares)")
@@ -85,6 +92,8 @@ class Board:
     @classmethod
     def parse(cls, spec: str) -> "Board":
         """Parse a board spec string; raises InputError showing the expected form."""
+        if not isinstance(spec, str):
+            raise InputError(f"bad board spec {spec!r}; expected {CHECKER_FORM} or {HOLES_FORM}")
         s = spec.strip().lower()
         m = _CHECKER_RE.match(s)
         if m:

@@ -21,6 +21,7 @@ are collected as one-line messages naming the file; loading never stops at the f
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import tomllib
@@ -100,10 +101,14 @@ class TofRawConfig:
 TOF_KEYS = ("frequencies_mhz", "phase_offset_rad", "bucket_phases_deg")
 
 
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _numbers(path: Path, key: str, value: Any, n: int | None = None) -> tuple[float, ...]:
     if (not isinstance(value, list) or not value
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
-        raise InputError(f"{path}: field 'tof.{key}' must be a list of numbers, got {value!r}")
+            or not all(_is_number(x) and math.isfinite(x) for x in value)):
+        raise InputError(f"{path}: field 'tof.{key}' must be a list of finite numbers, got {value!r}")
     if n is not None and len(value) != n:
         raise InputError(f"{path}: field 'tof.{key}' needs {n} values, got {len(value)}")
     return tuple(float(x) for x in value)
@@ -205,11 +210,15 @@ def read_rig_toml(path: Path) -> RigConfig:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a TOML text file (byte {e.start} is not UTF-8)") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
     depth = raw.get("depth", {})
     if not isinstance(depth, dict):
         raise InputError(f"{path}: field 'depth' must be a table")
     unit = depth.get("unit_mm", 1.0)
-    if not isinstance(unit, (int, float)) or unit <= 0:
+    if not _is_number(unit) or not math.isfinite(unit) or unit <= 0:
         raise InputError(f"{path}: field 'depth.unit_mm' must be a positive number, got {unit!r}")
     kind = depth.get("kind", "z")
     if kind not in ("z", "radial"):
@@ -362,26 +371,34 @@ def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
     import cv2
 
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not an image file")
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file" + (" (a broken or looping symlink)" if path.is_symlink() else ""))
     if path.stat().st_size == 0:
         raise InputError(f"{path}: empty file")
     if path.suffix.lower() == ".npy":
-        try:
-            img = np.load(path, allow_pickle=False)
-        except Exception as e:  # numpy raises several types for a bad file
-            raise InputError(f"{path}: cannot read .npy ({e})") from None
+        img = _read_npy(path)
         if img.dtype.kind not in "fui" or img.ndim not in (2, 3):
             raise InputError(f"{path}: expected a 2-D numeric array, got {img.dtype} of shape {img.shape}")
     else:
-        with _decoder_messages_silenced():
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        try:
+            with _decoder_messages_silenced():
+                img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error as e:  # e.g. a header declaring more pixels than OpenCV allows
+            msg = " ".join(str(e).split())
+            why = " (its declared size exceeds OpenCV's limit)" if "MAX_IMAGE_PIXELS" in msg else ""
+            raise InputError(f"{path}: unreadable or corrupted image{why}") from None
         if img is None:
             raise InputError(f"{path}: unreadable or truncated image")
+    if img.size == 0:
+        raise InputError(f"{path}: image has no pixels")
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]
-    if img.ndim == 3 and img.shape[2] == 1:
+    if img.ndim == 3 and img.shape[2] in (1, 2):  # grey (and grey + alpha)
         img = img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] != 3:
+        raise InputError(f"{path}: {img.shape[2]} channels; expected grey (1), colour (3) or colour + alpha (4)")
     if img.dtype not in (np.uint8, np.uint16) and img.dtype.kind != "f":
         if img.dtype.kind in "iu" and img.min() >= 0 and img.max() <= 65535:
             img = img.astype(np.uint16)
@@ -392,6 +409,30 @@ def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
     if img.size == 0:
         raise InputError(f"{path}: image has no pixels")
     return img
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    """A .npy array; InputError naming ``path`` for a bad file, including a header whose
+    shape needs more bytes than the file holds (checked before anything is allocated)."""
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(f, max_header_size=10000)
+            elif version in ((2, 0), (3, 0)):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(f, max_header_size=10000)
+            else:
+                raise ValueError(f"unknown .npy version {version}")
+            need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            have = path.stat().st_size - f.tell()
+        if dtype.hasobject:
+            raise ValueError("object arrays are not images")
+        if need > have:
+            raise ValueError(f"its header declares shape {shape} of {dtype} ({need} bytes), the file holds "
+                             f"{have} (truncated?)")
+        return np.load(path, allow_pickle=False)
+    except Exception as e:  # numpy raises several types for a bad file
+        raise InputError(f"{path}: cannot read .npy ({' '.join(str(e).split())[:200]})") from None
 
 
 @contextlib.contextmanager

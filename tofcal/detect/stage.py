@@ -90,10 +90,13 @@ class DetectionSet:
         try:
             dets = [Detection.from_dict(x) for x in d.get("detections", [])]
             board = Board.from_dict(d["board"])
-        except (KeyError, TypeError, ValueError) as e:
+            options = dict(d.get("options", {}))
+        except InputError as e:
+            raise InputError(f"{source}: field 'board': {e}") from None
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
             raise InputError(f"{source}: malformed detections file ({type(e).__name__}: {e})") from None
-        return cls(board=board, detections=dets, root=str(d.get("root", "")),
-                   options=dict(d.get("options", {})))
+        _check_detections(dets, board, source)
+        return cls(board=board, detections=dets, root=str(d.get("root", "")), options=options)
 
     def save(self, path: str | os.PathLike, *, force: bool = True, argv: list[str] | None = None) -> Path:
         from ..formats.results import provenance, write_json_atomic
@@ -106,6 +109,27 @@ class DetectionSet:
         from ..formats.results import read_json
 
         return cls.from_dict(read_json(path), source=str(path))
+
+
+def _check_detections(dets: list[Detection], board: Board, source: str) -> None:
+    """InputError naming ``source`` unless every detection is usable by a solve: text
+    fields, finite points, one id per point, ids of ``board``'s points (no repeats)."""
+    n_board = board.n_points
+    for i, x in enumerate(dets):
+        what = f"{source}: detection {i} (view {x.view!r}, camera {x.camera!r})"
+        if not all(isinstance(v, str) for v in (x.view, x.camera, x.method, x.error, x.image_path,
+                                                 x.image_sha256)):
+            raise InputError(f"{what}: view, camera, method, error, image_path and image_sha256 must be text")
+        if not isinstance(x.quality, dict) or not all(isinstance(f, str) for f in x.flags):
+            raise InputError(f"{what}: quality must be an object and flags a list of text")
+        if len(x.ids) != len(x.points_px):
+            raise InputError(f"{what}: {len(x.ids)} ids for {len(x.points_px)} points")
+        if not np.all(np.isfinite(x.points_px)):
+            raise InputError(f"{what}: points must be finite numbers (NaN or inf found)")
+        if len(x.ids) and (x.ids.min() < 0 or x.ids.max() >= n_board or len(set(x.ids.tolist())) != len(x.ids)):
+            raise InputError(f"{what}: ids must be distinct point indices of board {board.spec} (0..{n_board - 1})")
+        if min(x.image_size) < 0:
+            raise InputError(f"{what}: image_size must be positive, got {x.image_size}")
 
 
 def merge_previous(new: DetectionSet, previous: DetectionSet | None, capture_set) -> list[Detection]:
@@ -177,6 +201,7 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
         pixels at hole edges are weighted linearly (docs/holeboard.md).
     """
     stream, camera = camera, kind or camera
+    _crash_hook(path)
     from ..capture import read_depth, read_image, image_size_of
     from ..formats.results import sha256_file
 
@@ -218,6 +243,22 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
         det.error = _name_file(det.error, path)
     det.camera = stream
     return det.to_dict()
+
+
+#: test hook: a detection worker process (never the main one) given this file name dies
+#: as a crashing decoder would (SIGSEGV), so the tests can check how the stage survives it
+CRASH_ENV = "TOFCAL_TEST_WORKER_CRASH"
+
+
+def _crash_hook(path: str) -> None:
+    name = os.environ.get(CRASH_ENV)
+    if name and Path(path).name == name:
+        import multiprocessing as mp
+
+        if mp.parent_process() is not None:
+            import signal
+
+            os.kill(os.getpid(), signal.SIGSEGV)
 
 
 def _name_file(msg: str, path: str) -> str:
@@ -350,9 +391,15 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
 
     The workers take tasks from the front of the list, this process from the back, so it
     works while the workers start (a spawned worker imports numpy, scipy and OpenCV first:
-    about 0.5-1 s). A worker that fails a task marks that view undetected; a pool that
-    breaks (workers could not start, e.g. a script without the ``__main__`` guard that
-    spawn needs) leaves the rest to this process.
+    about 0.5-1 s). A worker that fails a task marks that view undetected.
+
+    A pool breaks when a worker process dies (a decoder that crashes on one file, the OOM
+    killer) or when workers cannot start at all (a script without the ``__main__`` guard
+    that spawn needs). The tasks that were in the pool then are run again one by one, each
+    in a worker of its own: a task whose worker dies again is that file's fault and becomes
+    an undetected Detection whose error names the file and the view; the others are
+    detected, and the rest go on in a new pool. When workers cannot start at all, this
+    process does the rest.
     """
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -363,45 +410,109 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
     ctx = mp.get_context("spawn")  # no fork of a threaded parent (OpenCV, rich)
     n_workers = n_jobs - 1
     ahead = 2 * n_workers  # tasks queued in the pool, so a worker never waits for this one
+    workers_start: bool | None = None  # unknown until a worker has returned a result
 
-    def collect(done) -> None:
-        for fut in done:
-            path, cam, view = futs.pop(fut)
-            try:
-                results[(view, cam)] = Detection.from_dict(fut.result())
-            except BrokenProcessPool:
-                queue.append((path, cam, view))
-                raise
-            except Exception as e:  # a failed task: that view only
-                results[(view, cam)] = Detection(
+    def submit_args(task):
+        path, cam, view = task
+        return (path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None,
+                kinds.get(cam))
+
+    while queue:
+        futs: dict[Any, tuple[str, str, str]] = {}
+        try:
+            with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as ex:
+                while queue or futs:
+                    while queue and len(futs) < ahead:
+                        task = queue.popleft()
+                        try:
+                            fut = ex.submit(detect_one, *submit_args(task))
+                        except BrokenProcessPool:
+                            queue.appendleft(task)
+                            raise
+                        futs[fut] = task
+                    if queue:
+                        run_here(queue.pop())
+                        done = [f for f in list(futs) if f.done()]
+                    elif futs:
+                        done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+                    else:
+                        done = []
+                    for fut in done:
+                        path, cam, view = futs[fut]
+                        try:
+                            results[(view, cam)] = Detection.from_dict(fut.result())
+                            workers_start = True
+                        except BrokenProcessPool:
+                            raise
+                        except Exception as e:  # a failed task: that view only
+                            results[(view, cam)] = Detection(
+                                view=view, camera=cam, found=False, image_path=path,
+                                error=f"{path}: detection worker failed ({type(e).__name__}: {e})")
+                        del futs[fut]
+                        advance()
+        except BrokenProcessPool:
+            suspects = [t for t in futs.values() if (t[2], t[1]) not in results]
+            if workers_start is None:
+                workers_start = _workers_start(ctx)
+            if not workers_start:  # no worker can run: this process does the rest
+                for task in suspects + list(queue):
+                    if (task[2], task[1]) not in results:
+                        run_here(task)
+                return
+            for task in suspects:  # each alone: the one that kills its worker again is the culprit
+                path, cam, view = task
+                d, died = _detect_isolated(ctx, submit_args(task))
+                results[(view, cam)] = Detection.from_dict(d) if d is not None else Detection(
                     view=view, camera=cam, found=False, image_path=path,
-                    error=f"{path}: detection worker failed ({type(e).__name__}: {e})")
-            advance()
+                    error=f"{path}: the detection worker crashed on this file ({died}; view {view}, "
+                          f"camera {cam}); the other views go on")
+                advance()
 
-    futs: dict[Any, tuple[str, str, str]] = {}
+
+def _ping() -> bool:
+    return True
+
+
+def _workers_start(ctx) -> bool:
+    """Whether a spawned worker can run at all (a script without the ``__main__`` guard: no)."""
+    from concurrent.futures import ProcessPoolExecutor
+
     try:
-        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as ex:
-            while queue or futs:
-                while queue and len(futs) < ahead:
-                    path, cam, view = task = queue.popleft()
-                    try:
-                        fut = ex.submit(detect_one, path, cam, view, board.spec, options,
-                                        amp_for.get(view) if cam == "depth" else None, kinds.get(cam))
-                    except BrokenProcessPool:
-                        queue.appendleft(task)
-                        raise
-                    futs[fut] = task
-                if queue:
-                    run_here(queue.pop())
-                    collect([f for f in list(futs) if f.done()])
-                elif futs:
-                    done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
-                    collect(done)
-    except BrokenProcessPool:
-        queue.extend(futs.values())
-        for task in queue:
-            if (task[2], task[1]) not in results:
-                run_here(task)
+        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+            return bool(ex.submit(_ping).result(timeout=120))
+    except Exception:
+        return False
+
+
+def _isolated_main(conn, args) -> None:
+    _worker_init()
+    conn.send(detect_one(*args))
+    conn.close()
+
+
+def _detect_isolated(ctx, args) -> tuple[dict[str, Any] | None, str]:
+    """detect_one(*args) in a process of its own: (Detection dict, "") or (None, how it died)."""
+    import signal
+
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_isolated_main, args=(send, args), daemon=True)
+    proc.start()
+    send.close()
+    out = None
+    try:
+        out = recv.recv()
+    except (EOFError, OSError):
+        pass
+    proc.join()
+    if out is not None:
+        return out, ""
+    code = proc.exitcode
+    if code is not None and code < 0:
+        try:
+            return None, f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return None, f"killed by signal {-code}"
+    return None, f"exit code {code}"
 
 
 def _worker_init() -> None:

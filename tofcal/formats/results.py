@@ -116,10 +116,46 @@ def make_parent(path: str | os.PathLike) -> None:
         raise InputError(f"{path}: cannot create folder {path.parent} ({e.strerror or e})") from None
 
 
+def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files that writes of ``path`` left behind when their process was
+    killed (SIGKILL, power loss) between creating and renaming them: ``.<name>.<pid>.*.tmp``
+    whose process no longer runs. Returns the files removed."""
+    path = Path(path)
+    gone = []
+    try:
+        candidates = list(path.parent.glob(f".{path.name}.*.tmp"))
+    except OSError:
+        return gone
+    for t in candidates:
+        pid = t.name[len(path.name) + 2:].split(".", 1)[0]
+        if not pid.isdigit() or _process_alive(int(pid)):
+            continue
+        try:
+            t.unlink()
+            gone.append(t)
+        except OSError:
+            pass
+    return gone
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process: leave its file alone
+    return True
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, force: bool = True) -> Path:
     """Write ``data`` to ``path`` through a temporary file and a rename.
 
-    A reader never sees a half-written file and a failed write leaves nothing behind.
+    A reader never sees a half-written file and a failed write leaves nothing behind; the
+    temporary file of a write whose process was killed is removed by the next write of
+    ``path`` (:func:`remove_stale_temps`).
     With ``force=False`` an existing file is never replaced. Every failure (including an
     OSError: permission, not a folder, disk full) is an InputError naming ``path``.
     """
@@ -129,9 +165,10 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, force: bool = Tr
     if not force and path.exists():
         raise InputError(f"{path}: already exists (use --force to replace it)")
     make_parent(path)
+    remove_stale_temps(path)
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
