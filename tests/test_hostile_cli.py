@@ -226,10 +226,11 @@ def _kill_in_the_write(args, out: Path, load, *, tries: int = 3) -> bool:
     earlier = out.read_bytes()
     pattern = f".{out.name}.*.tmp"
     for _ in range(tries):
+        stale = set(out.parent.glob(pattern))  # left by an earlier kill: not this run's write
         proc = _start(args)
         caught = False
         while proc.poll() is None:
-            if any(out.parent.glob(pattern)):
+            if set(out.parent.glob(pattern)) - stale:
                 _kill(proc)
                 caught = True
                 break
