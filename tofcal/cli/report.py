@@ -31,6 +31,9 @@ def register(app: typer.Typer) -> None:
         capture_set: Optional[Path] = typer.Option(None, "--capture-set",
                                                    help="Capture set for the ToF-edges overlay (default: the "
                                                         "results' provenance)."),
+        validation: Optional[Path] = typer.Option(None, "--validation",
+                                                  help="validation.json from `tofcal validate -o` to show in the "
+                                                       "report (default: the results' own --holdout/--folds one)."),
     ) -> None:
         from ..errors import GateFailed
         from ..formats.results import dumps, read_results
@@ -44,7 +47,16 @@ def register(app: typer.Typer) -> None:
 
             raise InputError(f"{capture_set}: no such capture-set folder (--capture-set)")
         gates = list(fail_if) + (read_gates_file(gates_file) if gates_file else [])
-        summary = build_summary(results, source=str(calib), baselines=list(baseline), gates=gates)
+        val = None
+        if validation is not None:
+            from ..formats.results import read_json
+
+            val = read_json(validation)
+            if not isinstance(val, dict) or val.get("kind") != "validation":
+                from ..errors import InputError
+
+                raise InputError(f"{validation}: not a tofcal validation file (write one with tofcal validate -o)")
+        summary = build_summary(results, source=str(calib), baselines=list(baseline), gates=gates, validation=val)
         if out_dir is not None:
             from ..report.html import write_report_dir
             from ..report.plots import make_plots

@@ -33,7 +33,7 @@ from . import (STEREO_ORDER, camera_entry, camera_name, check_writable, extrinsi
                unit_scale_to_mm)
 
 _K_KEYS = ("camera_matrix", "cameraMatrix", "K", "M", "intrinsic_matrix", "intrinsics_matrix")
-_D_KEYS = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "dist", "distortion")
+_D_KEYS = ("distortion_coefficients", "distortionCoefficients", "dist_coeffs", "distCoeffs", "D", "dist", "distortion")
 _K_KEYS_I = {1: ("K1", "M1", "camera_matrix_1", "camera_matrix1", "cameraMatrix1", "left_camera_matrix"),
              2: ("K2", "M2", "camera_matrix_2", "camera_matrix2", "cameraMatrix2", "right_camera_matrix")}
 _D_KEYS_I = {1: ("D1", "dist_coeffs_1", "dist_coeffs1", "distCoeffs1", "distortion_coefficients_1",

@@ -12,12 +12,14 @@ __all__ = ["build_summary"]
 
 
 def build_summary(results: dict[str, Any], *, source: str = "",
-                  baselines: list[str | os.PathLike] = (), gates: list[str] = ()) -> dict[str, Any]:
+                  baselines: list[str | os.PathLike] = (), gates: list[str] = (),
+                  validation: dict[str, Any] | None = None) -> dict[str, Any]:
     """Summary of a results dict, its comparisons with ``baselines`` (files) and gate results.
 
     Gates are evaluated against the first baseline (absolute thresholds when there is none).
     Returns the summary dict (:func:`tofcal.report.stats.summarize`) with ``comparisons``
-    and ``gates`` lists added.
+    and ``gates`` lists added, and ``validation`` (tofcal validate's JSON, else the results'
+    own held-out validation from ``calibrate --holdout/--folds``) when there is one.
     """
     from pathlib import Path
 
@@ -32,6 +34,9 @@ def build_summary(results: dict[str, Any], *, source: str = "",
     summary["gates"] = evaluate_gates(parsed, results, loaded[0][1] if loaded else None) if parsed else []
     if parsed and loaded:
         summary["gate_baseline"] = str(loaded[0][0])
+    val = validation if validation is not None else results.get("validation")
+    if isinstance(val, dict) and val.get("transfer") is not None:
+        summary["validation"] = val
     from ..formats.results import strict_jsonable
 
     return strict_jsonable(summary)

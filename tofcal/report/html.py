@@ -101,6 +101,7 @@ def render_html(summary: dict[str, Any], plots: list[Plot], *, title: str = "tof
                         or t.key.startswith("depth_")]),
         ("Baselines", [t for t in tables if t.key.startswith("baseline")]),
         ("Regression gates", [t for t in tables if t.key == "gates"]),
+        ("Validation on views the solve never saw", [t for t in tables if t.key.startswith("validation")]),
     ]
     prov = summary.get("provenance") or {}
     made = " &middot; ".join(f"{k}: {_e(prov[k])}" for k in ("tofcal_version", "time_utc") if prov.get(k))

@@ -254,7 +254,8 @@ def report_tables(summary: dict[str, Any]) -> list[Table]:
                                   extrinsics_table(summary), rig_extrinsics_table(summary), relative_table(summary),
                                   depth_table(summary), *(depth_table(summary, c) for c in tofs),
                                   *comparison_tables(summary.get("comparisons", [])),
-                                  gate_table(summary.get("gates", []))]
+                                  gate_table(summary.get("gates", [])),
+                                  *validation_tables(summary.get("validation"))]
     return [t for t in tables if t is not None]
 
 
@@ -295,3 +296,54 @@ def markdown_table(t: Table) -> str:
     if t.note:
         lines += ["", f"_{t.note}_"]
     return "\n".join(lines) + "\n"
+
+
+# --- validation on views the solve never saw (tofcal validate, calibrate --holdout/--folds) ---------
+def validation_tables(v: dict[str, Any] | None, *, per_view: bool = True) -> list[Table]:
+    """Tables of a validation dict (tofcal.check.validate.ValidationResult.to_dict()): the
+    transfer and depth summaries, and (``per_view``) one row per view."""
+    if not v:
+        return []
+    where = "in-sample (the calibration used these views: optimistic)" if v.get("in_sample") else \
+        "views the calibration did not use"
+    out: list[Table] = []
+    t = Table("validation", f"Validation: predicted from the other camera ({len(v.get('views') or [])} views, {where})",
+              ["direction", "views", "points", "rms px", "median px", "median view rms px", "worst view"])
+    for s in v.get("transfer") or []:
+        t.add([f"{s['src']} -> {s['dst']}", str(s["n_views"]), str(s["n_points"]), f"{s['rms_px']:.3f}",
+               f"{s['median_px']:.3f}", f"{s['median_view_rms_px']:.3f}",
+               f"{s['worst_view']} ({s['worst_rms_px']:.2f} px)"])
+    t.note = ("board pose from the source camera's corners (PnP), moved with the extrinsics, projected into the "
+              "destination camera against its detected corners")
+    out.append(t)
+    if v.get("depth"):
+        t = Table("validation_depth", "Validation: board plane along each ToF ray vs the corrected measured depth",
+                  ["pose from", "ToF", "views", "samples", "median |res| mm", "bias mm", "rms mm"])
+        for s in v["depth"]:
+            t.add([s["src"] + (" (own IR pose)" if s.get("own_pose") else ""), s["tof"], str(s["n_views"]),
+                   str(s["n_samples"]), f"{s['median_abs_mm']:.2f}", f"{s['bias_mm']:+.2f}", f"{s['rms_mm']:.2f}"])
+        t.note = "bias = median of corrected measured depth - predicted plane depth"
+        out.append(t)
+    if per_view and v.get("transfer_views"):
+        dirs = list(dict.fromkeys((r["src"], r["dst"]) for r in v["transfer_views"]))
+        dsrc = list(dict.fromkeys((r["src"], r["tof"]) for r in v.get("depth_views") or [] if r["src"] != r["tof"]))
+        t = Table("validation_views", "Validation per view",
+                  ["view", *(f"{a}->{b} rms px" for a, b in dirs),
+                   *(f"depth {b} from {a} median|bias mm" for a, b in dsrc)])
+        by = {(r["view"], r["src"], r["dst"]): r for r in v["transfer_views"]}
+        dby = {(r["view"], r["src"], r["tof"]): r for r in v.get("depth_views") or []}
+        worst = {k: sorted(r["rms_px"] for r in v["transfer_views"] if (r["src"], r["dst"]) == k) for k in dirs}
+        for view in v.get("views") or []:
+            cells, bad = [view], False
+            for k in dirs:
+                r = by.get((view, *k))
+                cells.append("-" if r is None else f"{r['rms_px']:.3f}")
+                med = worst[k][len(worst[k]) // 2] if worst[k] else 0.0
+                bad |= r is not None and r["rms_px"] > 3.0 * med and r["rms_px"] > 0.5
+            for k in dsrc:
+                r = dby.get((view, *k))
+                cells.append("-" if r is None else f"{r['median_abs_mm']:.2f} | {r['bias_mm']:+.2f}")
+            t.add(cells, "bad" if bad else "")
+        t.note = "red: a view more than 3x the median view of its direction (and > 0.5 px): unsynchronized or moved?"
+        out.append(t)
+    return out
