@@ -14,7 +14,7 @@ tofcal.priors.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -34,6 +34,8 @@ def detections_for(cs: CaptureSet, board: Board, detections: str | os.PathLike |
     its streams must cover ``streams``), else detected now (every stream in ``streams``)."""
     from .detect.stage import DetectionSet, detect_set
 
+    if isinstance(detections, DetectionSet):
+        return detections
     if detections is not None:
         ds = DetectionSet.load(detections)
         if ds.board.spec != board.spec:
@@ -115,6 +117,7 @@ class JobResult:
     detections: Any
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    checks: list[Any] = field(default_factory=list)  # tofcal.check.selfcheck.Finding of the self-checks
 
 
 class _Notes(list):
@@ -174,8 +177,12 @@ class RigJobOptions:
     fix_k3: bool = False
     weights: Mapping[str, float] = field(default_factory=dict)
     exclude: tuple[str, ...] = ()
-    detections: str | None = None
+    detections: Any = None
     jobs: int | None = None
+    holdout: int = 0
+    folds: int = 0
+    self_checks: bool = True
+    prior_models: Mapping[str, Any] = field(default_factory=dict)
 
 
 class RigCalibration(JobResult):
@@ -191,8 +198,17 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     capture_set : the folder (or a loaded CaptureSet); its rig.toml may declare
     ``[cameras.<name>]`` (docs/capture-format.md), else rgb/ + ir/ + depth/ are cameras
     ``rgb`` and ``tof``. board : a Board, a spec, or None for rig.toml's.
+    options.holdout / folds : validate on K held-out views / K-fold (tofcal.check.validate);
+    options.self_checks : the joint solve's self-checks (:func:`self_checked`): views whose
+    cameras disagree are left out, the rest is stored as warnings (``results["checks"]``).
     Raises InputError / UsageError / SolveError with one-line messages.
     """
+    return _dispatch(_calibrate_rig_once, capture_set, board, options, progress, on_note)
+
+
+def _calibrate_rig_once(capture_set, board, options: RigJobOptions, *, progress: bool = False,
+                        on_note: Callable[[str], None] | None = None) -> RigCalibration:
+    """One joint solve of :func:`calibrate_rig` (no hold-out, no self-checks)."""
     from .detect.stage import DetectionSet
     from .formats.results import provenance
     from .solve.results_io import rig_results
@@ -226,6 +242,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
     if use_depth:
         _depth_kind_note(cs, opt.depth_kind, note)
     priors = load_priors(list(opt.priors), cs.config, root, names)
+    priors.update(opt.prior_models)
     if opt.fix_intrinsics and not priors:
         raise UsageError("--fix-intrinsics needs intrinsics: pass --prior CAM=FILE or set rig.toml [priors.<camera>]")
     if opt.fix_intrinsics:
@@ -305,7 +322,7 @@ def calibrate_rig(capture_set: str | os.PathLike | CaptureSet, board: Board | st
         "fix_intrinsics": opt.fix_intrinsics, "lens_models": {c.name: c.lens_model for c in cameras},
         "depth_kind": depth_kind, "depth_model": opt.depth_model, "depth_samples": opt.depth_samples,
         "fix_k3": opt.fix_k3, "weights": dict(opt.weights), "exclude": list(opt.exclude),
-        "detections": opt.detections})
+        "detections": opt.detections if isinstance(opt.detections, str) else None})
     d = rig_results(res, brd, all_views=[v.stem for v in cs.views], provenance=prov)
     d["solve"]["capture_set"] = str(root)
     d["solve"]["excluded_by_user"] = list(opt.exclude)
@@ -351,8 +368,12 @@ class PairJobOptions:
     fix_k3: bool = False
     pitch_match: bool = False
     exclude: tuple[str, ...] = ()
-    detections: str | None = None
+    detections: Any = None
     jobs: int | None = None
+    holdout: int = 0
+    folds: int = 0
+    self_checks: bool = True
+    prior_models: Mapping[str, Any] = field(default_factory=dict)
 
 
 class PairCalibration(JobResult):
@@ -365,7 +386,14 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
                    on_note: Callable[[str], None] | None = None) -> PairCalibration:
     """Calibrate the RGB-ToF pair of a capture set jointly (tofcal.solve.stereo), including
     the registered-depth mode (no ir/: depth registered to the colour camera) and pitch
-    matching. Messages go to ``on_note`` (warnings start with ``"warning: "``)."""
+    matching. Messages go to ``on_note`` (warnings start with ``"warning: "``).
+    Hold-out validation and self-checks as in :func:`calibrate_rig`."""
+    return _dispatch(_calibrate_pair_once, capture_set, board, options, progress, on_note)
+
+
+def _calibrate_pair_once(capture_set, board, options: PairJobOptions, *, progress: bool = False,
+                         on_note: Callable[[str], None] | None = None) -> PairCalibration:
+    """One joint solve of :func:`calibrate_pair` (no hold-out, no self-checks)."""
     from .formats.results import provenance
     from .solve.stereo import calibrate_stereo, results_dict, stereo_views
 
@@ -384,6 +412,7 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
     if "rgb" not in cs.folders:
         raise InputError(f"{root}: no rgb/ folder: stereo calibration needs the colour camera")
     cams = load_priors(list(opt.priors), cs.config, root, ["rgb", "tof"])
+    cams.update(opt.prior_models)
     fix_intrinsics = opt.fix_intrinsics
     if fix_intrinsics and not cams:
         raise UsageError("--fix-intrinsics needs intrinsics: pass --prior FILE or set rig.toml [priors.rgb]/[priors.tof]")
@@ -467,7 +496,8 @@ def calibrate_pair(capture_set: str | os.PathLike | CaptureSet, board: Board | s
         "no_depth": not opt.use_depth, "fix_intrinsics": opt.fix_intrinsics,
         "prior": list(opt.priors) or None, "weights": dict(opt.weights), "depth_kind": kind,
         "depth_samples": opt.depth_samples, "depth_model": opt.depth_model, "fix_k3": opt.fix_k3,
-        "pitch_match": opt.pitch_match, "detections": opt.detections, "exclude": list(exclude),
+        "pitch_match": opt.pitch_match, "detections": opt.detections if isinstance(opt.detections, str) else None,
+        "exclude": list(exclude),
         "registered_depth": registered, "pitch_note": pitch_note})
     d = results_dict(res, brd, provenance=prov, all_views=[v.stem for v in cs.views])
     d["solve"]["excluded_by_user"] = list(exclude)
@@ -620,3 +650,370 @@ def calibrate_camera(capture_set: str | os.PathLike | CaptureSet, camera: str = 
     inputs = [v.path(det_cam) for v in cs.views if v.stem in stems and v.path(det_cam) is not None]
     d = single_results(res, brd, cs.root, dets, options_d, camera_key=camera, inputs=inputs)
     return CameraCalibration(res, d, cs, ds, list(notes), list(res.warnings))
+
+
+# --- hold-out validation and the joint solve's self-checks (issue 16) ------------------------
+def _image_streams(cs: CaptureSet) -> dict[str, str]:
+    """{camera: the stream its corners are detected in} for the cameras with a folder."""
+    return {c.name: c.image_stream for c in cs.rig if c.image_stream in cs.folders}
+
+
+def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResult:
+    """Load, detect once, then one solve, one self-checked solve, or a hold-out / K-fold run."""
+    note = _Notes(on_note)
+    cs = capture_set if isinstance(capture_set, CaptureSet) else load_capture_set(capture_set)
+    brd = board if isinstance(board, Board) else board_for(board, cs.root)
+    if opt.holdout and opt.folds:
+        raise UsageError("--holdout and --folds: pass one of them")
+    if opt.holdout < 0 or opt.folds < 0:
+        raise UsageError("--holdout / --folds must be positive")
+    if opt.detections is None:
+        note(f"detecting the board in {cs.root}")
+    streams = list(dict.fromkeys(_image_streams(cs).values()))
+    ds = detections_for(cs, brd, opt.detections, streams, progress=progress, jobs=opt.jobs)
+    opt = replace(opt, detections=ds)
+    if opt.holdout or opt.folds:
+        job = _held_out(once, cs, brd, opt, progress, note)
+    elif opt.self_checks:
+        job = self_checked(once, cs, brd, opt, progress=progress, on_note=note)
+        _store_checks(job)
+    else:
+        job = once(cs, brd, opt, progress=progress, on_note=note)
+    job.notes = list(note)
+    if isinstance(job.results.get("provenance"), dict):
+        job.results["provenance"]["options"].update({"holdout": opt.holdout, "folds": opt.folds,
+                                                     "self_checks": opt.self_checks})
+    return job
+
+
+def _single_fits(job: JobResult, brd: Board, streams: Mapping[str, str], stems: Sequence[str], fix_k3: bool,
+                 note) -> dict[str, Any]:
+    """{camera: SingleResult}: each camera calibrated alone on the views ``stems``."""
+    from .solve.single import calibrate_single
+
+    obj_all = brd.object_points()
+    out = {}
+    for cam, stream in streams.items():
+        block = job.results["cameras"].get(cam)
+        if block is None:
+            continue
+        dets = [job.detections.get(s, stream) for s in stems]
+        dets = [d for d in dets if d is not None and d.found and d.n_points >= 6]
+        if len(dets) < 3:
+            continue
+        try:
+            out[cam] = calibrate_single([obj_all[np.asarray(d.ids, int)] for d in dets],
+                                        [np.asarray(d.points_px, float).reshape(-1, 2) for d in dets],
+                                        tuple(dets[0].image_size), view_names=[d.view for d in dets],
+                                        lens_model=block.get("lens_model", "opencv5"), fix_k3=fix_k3, name=cam)
+        except (SolveError, InputError) as e:
+            note(f"self-check: no single calibration of {cam} to compare with ({e})")
+    return out
+
+
+def _joint_view_rms(d: dict[str, Any], cams) -> dict[str, dict[str, float]]:
+    return {c: {r["view"]: float(r["rms_px"]) for r in d["cameras"][c].get("per_view") or []
+                if not r.get("excluded") and r.get("n_points")} for c in cams if c in d["cameras"]}
+
+
+def _intr(block_or_cam) -> dict[str, float]:
+    if isinstance(block_or_cam, dict):
+        K = block_or_cam["K"]
+        return {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}
+    c = block_or_cam
+    return {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy}
+
+
+def _moves(d: dict[str, Any], singles: Mapping[str, Any], n_sigma: float):
+    from .check.selfcheck import intrinsics_moves
+
+    joint = {c: _intr(d["cameras"][c]) for c in singles}
+    jstd = {c: d["cameras"][c].get("std") or {} for c in singles}
+    return intrinsics_moves(joint, jstd, {c: _intr(r.camera) for c, r in singles.items()},
+                            {c: r.std for c, r in singles.items()}, n_sigma=n_sigma)
+
+
+def _depth_arrays(result: Any, cam: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(pixels (N, 2), corrected distance (N,) mm, residual (N,) mm) of every depth sample of
+    ToF camera ``cam`` in a StereoResult or RigResult; None without depth residuals."""
+    if hasattr(result, "kinds"):  # RigResult
+        res, dist, pix = (result.residuals.get(f"{cam}.depth", {}), result.observed.get(f"{cam}.depth", {}),
+                          result.depth_pixels.get(cam, {}))
+    elif cam == "tof":
+        res, dist, pix = result.residuals.get("depth", {}), result.observed.get("depth_distance_mm", {}), \
+            result.depth_pixels
+    else:
+        return None
+    views = [v for v in res if v in pix and v in dist and len(pix[v]) == len(res[v])]
+    if not views:
+        return None
+    return (np.concatenate([pix[v] for v in views]), np.concatenate([dist[v] for v in views]),
+            np.concatenate([res[v] for v in views]))
+
+
+def _depth_kind_samples(cs: CaptureSet, ds, brd: Board, cam: str, single, stems, *, per_view: int = 300):
+    """(pixels (N, 2), measured (N,), z of the board plane along each ray (N,), |ray| (N,)) of
+    the board planes posed from the ToF camera's own IR corners with its single calibration."""
+    from .capture import read_depth
+    from .check.validate import plane_depth_along_rays
+    from .geometry import rays_from_pixels
+    from .solve.depth_samples import extract_depth_samples
+    from .solve.rig import pnp
+
+    spec = next((c for c in cs.rig if c.name == cam), None)
+    if spec is None or spec.streams.get("depth") not in cs.folders:
+        return None
+    obj = brd.object_points()
+    rng = np.random.default_rng(0)
+    pix, meas, z, norm = [], [], [], []
+    for v in cs.views:
+        if v.stem not in stems or v.path(spec.streams["depth"]) is None:
+            continue
+        d = ds.get(v.stem, spec.image_stream)
+        if d is None or not d.found or d.n_points < 6:
+            continue
+        try:
+            R, t = pnp(obj[np.asarray(d.ids, int)], np.asarray(d.points_px, float).reshape(-1, 2), single)
+        except SolveError:
+            continue
+        dm = read_depth(v.path(spec.streams["depth"]), unit_mm=cs.config.depth_unit_mm)
+        if (dm.shape[1], dm.shape[0]) != tuple(single.image_size):
+            continue
+        s = extract_depth_samples(dm, brd, single, R, t, depth_kind="z", view=v.stem, max_samples=per_view,
+                                  ransac_threshold_mm=60.0, rng=rng)
+        if s.n == 0:
+            continue
+        pix.append(s.pixels_px)
+        meas.append(s.measured_mm)
+        z.append(plane_depth_along_rays(s.pixels_px, single, R, t, depth_kind="z"))
+        norm.append(np.linalg.norm(rays_from_pixels(s.pixels_px, single), axis=1))
+    if not meas:
+        return None
+    return np.concatenate(pix), np.concatenate(meas), np.concatenate(z), np.concatenate(norm)
+
+
+def self_checked(once, cs: CaptureSet, brd: Board, opt, *, progress: bool = False, on_note=None,
+                 n_sigma: float = 5.0, noise_ratio: float = 2.0, max_excluded: float = 0.2) -> JobResult:
+    """A joint solve (``once(cs, brd, opt, ...)``) that checks itself (tofcal.check.selfcheck):
+    views whose cameras disagree with each other while each agrees with its own calibration
+    are named and left out (re-solved without them; at most ``max_excluded`` of the views),
+    then the intrinsics against each camera's single calibration, each camera's noise joint
+    vs alone, the depth residual against pixel position and distance, and the depth kind.
+    The findings are in ``job.checks`` (:func:`_store_checks` writes them into the results)."""
+    from .check.selfcheck import (Finding, depth_kind_fits, depth_trend, disagreeing_views, fit_depth_model,
+                                  noise_ratios)
+    from .depth_model import get_model
+
+    note = on_note or (lambda m: None)
+    job = once(cs, brd, opt, progress=progress, on_note=on_note)
+    streams = _image_streams(cs)
+    stems = [v.stem for v in cs.views if v.stem not in opt.exclude]
+    singles = _single_fits(job, brd, streams, stems, opt.fix_k3, note)
+    single_rms = {c: {r["view"]: float(r["rms_px"]) for r in s.per_view if not r["excluded"] and r["n_points"]}
+                  for c, s in singles.items()}
+    findings: list[Finding] = []
+    excluded: dict[str, str] = {}
+    first = job
+    limit = max(1, int(max_excluded * len(stems)))
+    for _ in range(3):
+        if len(singles) < 2:
+            break
+        fv = [f for f in disagreeing_views(_joint_view_rms(job.results, singles), single_rms)
+              if f.values["view"] not in excluded and f.values["exclude"]][:max(0, limit - len(excluded))]
+        if not fv:
+            break
+        for f in fv:
+            excluded[f.values["view"]] = f.message
+            findings.append(f)
+            note(f"self-check: {f.message}")
+        note(f"self-check: solving again without view{'s' if len(excluded) > 1 else ''} {', '.join(excluded)}")
+        job = once(cs, brd, replace(opt, exclude=tuple(opt.exclude) + tuple(excluded)), progress=False)
+    d = job.results
+    if len(singles) >= 2:  # borderline views: named, kept
+        findings += [f for f in disagreeing_views(_joint_view_rms(d, singles), single_rms)
+                     if not f.values["exclude"]]
+
+    # intrinsics: joint vs alone (and, after leaving views out, whether the move went away)
+    moves = _moves(d, singles, n_sigma)
+    if excluded:
+        before = {(f.camera, f.values["parameter"]): f for f in _moves(first.results, singles, n_sigma)}
+        after = {(f.camera, f.values["parameter"]): f for f in moves}
+        gone = ", ".join(excluded)
+        for key, f in before.items():
+            if key in after:
+                a = after[key]
+                a.message += (f" (with view{'s' if len(excluded) > 1 else ''} {gone} in: {f.values['diff']:+.2f} px, "
+                              f"{f.values['n_sigma']:.1f} standard errors: the move stays without them)")
+            else:
+                cam, p = key
+                now = _intr(d["cameras"][cam])[p] - _intr(singles[cam].camera)[p]
+                se = f.values["single_std"]
+                findings.append(Finding(
+                    "intrinsics_move_gone",
+                    f"{cam} {p}: the {f.values['diff']:+.2f} px move ({f.values['n_sigma']:.1f} standard errors) "
+                    f"with view{'s' if len(excluded) > 1 else ''} {gone} in the joint solve goes away without them "
+                    f"(now {now:+.2f} px, {abs(now) / se:.1f} standard errors)", cam,
+                    {"parameter": p, "diff_with": f.values["diff"], "diff_without": now, "level": "info"}))
+    findings += moves
+
+    # noise joint vs alone
+    jrms = _joint_view_rms(d, singles)
+    worst = {c: sorted(v, key=lambda k: -v[k])[:3] for c, v in jrms.items()}
+    findings += noise_ratios({c: d["cameras"][c].get("sigma_px") for c in singles},
+                             {c: s.sigma_px for c, s in singles.items()}, ratio=noise_ratio, worst_views=worst)
+
+    # depth: residual vs pixel position and distance; z vs radial
+    for cam in [c for c, b in d["cameras"].items() if b.get("kind", "tof" if c == "tof" else "color") == "tof"]:
+        block = d["cameras"][cam]
+        arr = _depth_arrays(job.result, cam)
+        if arr is not None and block.get("image_size"):
+            findings += depth_trend(*arr, tuple(block["image_size"]), camera=cam)
+        if cam in singles:
+            dm = block.get("depth_model") or d.get("depth_model") or {}
+            model = get_model(dm.get("kind") or "scale_offset")
+            samples = _depth_kind_samples(cs, job.detections, brd, cam, singles[cam].camera,
+                                          [s for s in stems if s not in excluded])
+            if samples is not None:
+                pix, meas, z, norm = samples
+                chosen = block.get("depth_kind") or d.get("depth_kind") or "z"
+                med, f = depth_kind_fits(meas, z, norm, model, chosen=chosen, camera=cam)
+                findings += f
+                d.setdefault("checks", {}).setdefault("depth_kind_median_abs_mm", {})[cam] = med
+                # the same planes (the camera's own calibration, no depth in it): what the joint
+                # solve may have absorbed into the intrinsics and poses
+                true = z * (norm if chosen == "radial" else 1.0)
+                _, res = fit_depth_model(model, meas, true)
+                for f in depth_trend(pix, true, res, tuple(block["image_size"]), camera=cam):
+                    f.check += "_alone"
+                    f.message = (f"with the board planes from the {cam}-only calibration: " + f.message
+                                 + "; a joint solve with depth residuals bends the intrinsics to absorb it "
+                                   "(compare the intrinsics moves, and --no-depth)")
+                    findings.append(f)
+
+    # what the single calibrations said, for the report
+    chk = d.setdefault("checks", {})
+    chk["single"] = {c: {**_intr(s.camera), "std": {k: float(s.std[k]) for k in ("fx", "fy", "cx", "cy")},
+                         "sigma_px": float(s.sigma_px), "rms_px": float(s.rms_px)} for c, s in singles.items()}
+    chk["excluded_views"] = dict(excluded)
+    for v, why in excluded.items():
+        d["solve"].setdefault("excluded", {})[v] = f"self-check: {why}"
+        for block in d["cameras"].values():
+            for row in block.get("per_view") or []:
+                if row.get("view") == v:
+                    row["reason"] = "self-check: cameras disagree (unsynchronized?)"
+    d["solve"]["excluded_by_self_check"] = list(excluded)
+    job.checks = findings
+    return job
+
+
+def _store_checks(job: JobResult) -> None:
+    """The self-check findings into the results file (``checks.findings``, and the warnings
+    among ``solve.warnings``) and the job's warnings."""
+    d = job.results
+    chk = d.setdefault("checks", {})
+    chk["findings"] = [f.to_dict() for f in job.checks]
+    warns = [f"self-check: {f.message}" for f in job.checks if f.values.get("level", "warning") == "warning"]
+    infos = [f"self-check: {f.message}" for f in job.checks if f.values.get("level") == "info"]
+    chk["warnings"] = warns
+    chk["passed"] = not warns
+    d["solve"]["warnings"] = list(d["solve"].get("warnings") or []) + warns + infos
+    job.warnings = list(job.warnings) + warns + infos
+
+
+def _held_out(once, cs: CaptureSet, brd: Board, opt, progress: bool, note) -> JobResult:
+    """``--holdout K``: solve without K views spread over the set, validate on them; ``--folds
+    K``: K solves each without one fold, validated on it (the result is the solve on every
+    view, its validation the folds'). The held-out transfer errors go into ``results["validation"]``."""
+    from .check.validate import folds as make_folds
+    from .check.validate import holdout_views, merge, validate
+
+    ds = opt.detections
+    streams = list(dict.fromkeys(_image_streams(cs).values()))
+
+    def n_found(stem):
+        return sum(1 for s in streams if (d := ds.get(stem, s)) is not None and d.found and d.n_points >= 6)
+
+    cand = [v.stem for v in cs.views if v.stem not in opt.exclude and n_found(v.stem) >= 2]
+    inner = replace(opt, holdout=0, folds=0)
+
+    def solve(o, quiet=False):
+        if o.self_checks:
+            return self_checked(once, cs, brd, o, progress=progress and not quiet, on_note=None if quiet else note)
+        return once(cs, brd, o, progress=progress and not quiet, on_note=None if quiet else note)
+
+    if opt.holdout:
+        held = holdout_views(cand, opt.holdout)
+        note(f"holding out {len(held)} of {len(cand)} views for validation: {', '.join(held)}")
+        job = solve(replace(inner, exclude=tuple(opt.exclude) + tuple(held)))
+        val = validate(job.results, cs, board=brd, detections=ds, views=held)
+        method = f"holdout {len(held)}"
+        job.results["solve"]["held_out"] = held
+        _compare_moves(once, cs, brd, inner, job, held, val, note)
+    else:
+        fl = make_folds(cand, opt.folds)
+        note(f"{opt.folds}-fold cross-validation over {len(cand)} views")
+        job = solve(inner)
+        auto = tuple(job.results["solve"].get("excluded_by_self_check") or ())
+        vals = []
+        for i, f in enumerate(fl):
+            note(f"fold {i + 1} of {len(fl)}: solving without {', '.join(f)}")
+            j = once(cs, brd, replace(inner, exclude=tuple(opt.exclude) + auto + tuple(f), self_checks=False))
+            vals.append(validate(j.results, cs, board=brd, detections=ds, views=f))
+        val = merge(vals)
+        method = f"{opt.folds}-fold"
+    vd = val.to_dict()
+    vd["method"] = method
+    job.results["validation"] = vd
+    for s in val.transfer:
+        note(f"held-out ({method}) {s['src']} -> {s['dst']}: rms {s['rms_px']:.3f} px, median {s['median_px']:.3f} px "
+             f"over {s['n_views']} views (worst {s['worst_view']}: {s['worst_rms_px']:.2f} px)")
+    for s in val.depth:
+        note(f"held-out ({method}) depth {s['tof']} from the {s['src']} pose: median |res| {s['median_abs_mm']:.2f} mm, "
+             f"bias {s['bias_mm']:+.2f} mm")
+    if opt.self_checks:
+        _store_checks(job)
+    return job
+
+
+def _compare_moves(once, cs, brd, inner, job: JobResult, held, val, note) -> None:
+    """For each camera whose intrinsics moved (a self-check), solve again with them held at
+    its single calibration and say whether held-out transfer is better or worse with the move."""
+    from .check.validate import validate
+
+    moved = list(dict.fromkeys(f.camera for f in job.checks if f.check == "intrinsics_moved"))
+    if not moved:
+        return
+    singles = _single_fits(job, brd, _image_streams(cs), [v.stem for v in cs.views if v.stem not in held
+                                                          and v.stem not in inner.exclude], inner.fix_k3, note)
+    excl = tuple(inner.exclude) + tuple(held) + tuple(job.results["solve"].get("excluded_by_self_check") or ())
+
+    def score(v):
+        t = [s["rms_px"] for s in v.transfer]
+        dd = [s["median_abs_mm"] for s in v.depth if not s.get("own_pose")]
+        return t, dd
+
+    for cam in moved:
+        if cam not in singles:
+            continue
+        try:
+            alt = once(cs, brd, replace(inner, exclude=excl, prior_models={cam: singles[cam].camera},
+                                        fix_intrinsics=True, self_checks=False))
+        except (SolveError, InputError) as e:
+            note(f"self-check: could not solve with {cam}'s intrinsics held ({e})")
+            continue
+        v2 = validate(alt.results, cs, board=brd, detections=job.detections, views=held)
+        t1, d1 = score(val)
+        t2, d2 = score(v2)
+        better = (sum(t1) + sum(d1) / 10.0) < (sum(t2) + sum(d2) / 10.0)  # 10 mm of depth ~ 1 px of transfer
+        dirs = ", ".join(f"{s['src']}->{s['dst']}" for s in val.transfer)
+        msg = (f"; held-out transfer ({dirs}) {', '.join(f'{x:.3f}' for x in t1)} px"
+               + (f", depth {', '.join(f'{x:.2f}' for x in d1)} mm" if d1 else "")
+               + f" with the move, {', '.join(f'{x:.3f}' for x in t2)} px"
+               + (f", depth {', '.join(f'{x:.2f}' for x in d2)} mm" if d2 else "")
+               + f" with {cam}'s intrinsics held at its own calibration: the move makes held-out transfer "
+               + ("better" if better else "worse"))
+        for f in job.checks:
+            if f.check == "intrinsics_moved" and f.camera == cam:
+                f.message += msg
+                f.values["holdout_better_with_move"] = bool(better)
+                break  # once per camera

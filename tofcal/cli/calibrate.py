@@ -51,6 +51,18 @@ def _rig_cmd(cal: typer.Typer) -> None:
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
+        holdout: int = typer.Option(0, "--holdout", min=0, metavar="K",
+                                    help="Leave K views (spread over the set, deterministic) out of the solve and "
+                                         "validate on them (tofcal validate's transfer errors, stored and printed)."),
+        folds: int = typer.Option(0, "--folds", min=0, metavar="K",
+                                  help="K-fold cross-validation: K more solves, each validated on the fold it left "
+                                       "out; the result is the solve on every view."),
+        no_self_checks: bool = typer.Option(False, "--no-self-checks",
+                                            help="Skip the self-checks after the joint solve (each camera alone "
+                                                 "vs joint, views whose cameras disagree left out, depth trends, "
+                                                 "z vs radial)."),
+        strict: bool = typer.Option(False, "--strict", help="Exit 3 when a self-check fires (the file is "
+                                    "still written, with its warnings)."),
         force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
@@ -58,13 +70,14 @@ def _rig_cmd(cal: typer.Typer) -> None:
                           prior=list(prior), fix_intrinsics=fix_intrinsics, lens_model=list(lens_model),
                           weights=weights, depth_kind=depth_kind, depth_samples=depth_samples,
                           depth_model=depth_model, fix_k3=fix_k3, detections=detections, exclude=list(exclude),
+                          holdout=holdout, folds=folds, self_checks=not no_self_checks, strict=strict,
                           force=force, json_out=json_out)
 
 
 def calibrate_rig_cli(capture_set, *, board, output, reference=None, no_depth=False, prior=(),
                       fix_intrinsics=False, lens_model=(), weights=None, depth_kind=None, depth_samples=500,
-                      depth_model="scale_offset", fix_k3=False, detections=None, exclude=(), force=False,
-                      json_out=False) -> dict:
+                      depth_model="scale_offset", fix_k3=False, detections=None, exclude=(), holdout=0, folds=0,
+                      self_checks=True, strict=False, force=False, json_out=False) -> dict:
     """Parse, call tofcal.calibrate.calibrate_rig, write calib.json, print the summary."""
     from ..calibrate import RigJobOptions, calibrate_rig, parse_camera_values, parse_weights
 
@@ -76,13 +89,15 @@ def calibrate_rig_cli(capture_set, *, board, output, reference=None, no_depth=Fa
                              lens_models=parse_camera_values(lens_model, "--lens-model", names),
                              depth_kind=depth_kind, depth_model=depth_model, depth_samples=depth_samples,
                              fix_k3=fix_k3, weights=parse_weights(weights, keys), exclude=tuple(exclude),
-                             detections=str(detections) if detections else None)
+                             detections=str(detections) if detections else None, holdout=holdout, folds=folds,
+                             self_checks=self_checks)
         return calibrate_rig(cs, brd, opts, progress=progress, on_note=_note)
 
-    return _run_job(capture_set, board, output, force, job, lambda d: _print_rig_summary(d, json_out=json_out))
+    return _run_job(capture_set, board, output, force, job, lambda d: _print_rig_summary(d, json_out=json_out),
+                    strict=strict)
 
 
-def _run_job(capture_set, board, output, force: bool, job, show, check=None) -> dict:
+def _run_job(capture_set, board, output, force: bool, job, show, check=None, *, strict: bool = False) -> dict:
     """The CLI of a calibration job: refuse a bad output path before any work, load the set
     and the board, warn about loading problems, run ``job(cs, board, progress)``, warn its
     solver warnings, write the results file atomically, ``show`` it, say what was written.
@@ -106,6 +121,12 @@ def _run_job(capture_set, board, output, force: bool, job, show, check=None) -> 
     write_results(output, result.results, force=True)
     show(result.results)
     wrote(output)
+    fired = (result.results.get("checks") or {}).get("warnings") or []
+    if strict and fired:
+        from ..errors import GateFailed
+
+        raise GateFailed(f"{output}: {len(fired)} self-check{'s' if len(fired) > 1 else ''} fired (--strict); "
+                         f"the file is written with them")
     return result.results
 
 
@@ -129,9 +150,14 @@ def _print_rig_summary(d: dict, *, json_out: bool) -> None:
                                     "std_rotation_deg": e.get("std_rotation_deg")}
         if "depth_model" in c:
             summary["cameras"][name]["depth_model"] = c["depth_model"]
+    if "validation" in d:
+        summary["validation"] = d["validation"]
+    if d.get("checks"):
+        summary["checks"] = {k: d["checks"][k] for k in ("warnings", "excluded_views") if k in d["checks"]}
     if json_out:
         out.print(json.dumps(summary, indent=2), markup=False)
         return
+    _print_validation(d)
     t = Table(title=f"tofcal calibrate rig: intrinsics (reference {ref})")
     for col in ("camera", "model", "fx", "fy", "cx", "cy", "rms px", "views"):
         t.add_column(col, justify="left" if col in ("camera", "model") else "right")
@@ -168,6 +194,16 @@ def _print_rig_summary(d: dict, *, json_out: bool) -> None:
                      if name in d["rig_stats"]["depth_residual_mm"] else ""))
 
 
+def _print_validation(d: dict) -> None:
+    """The held-out validation of --holdout / --folds (summaries only)."""
+    if not d.get("validation"):
+        return
+    from ..report.tables import print_tables, validation_tables
+    from ._common import out
+
+    print_tables(out, validation_tables(d["validation"], per_view=False))
+
+
 # --- tofcal calibrate stereo (the stereo helper's part of this file) -------------------------
 def _stereo_cmd(cal: typer.Typer) -> None:
     @cal.command("stereo", help="Calibrate the RGB-ToF pair jointly: both intrinsics, the ToF->RGB "
@@ -197,6 +233,18 @@ def _stereo_cmd(cal: typer.Typer) -> None:
                                          help="Detect RGB corners on an image rescaled to the ToF pixel pitch."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
+        holdout: int = typer.Option(0, "--holdout", min=0, metavar="K",
+                                    help="Leave K views (spread over the set, deterministic) out of the solve and "
+                                         "validate on them (tofcal validate's transfer errors, stored and printed)."),
+        folds: int = typer.Option(0, "--folds", min=0, metavar="K",
+                                  help="K-fold cross-validation: K more solves, each validated on the fold it left "
+                                       "out; the result is the solve on every view."),
+        no_self_checks: bool = typer.Option(False, "--no-self-checks",
+                                            help="Skip the self-checks after the joint solve (each camera alone "
+                                                 "vs joint, views whose cameras disagree left out, depth trends, "
+                                                 "z vs radial)."),
+        strict: bool = typer.Option(False, "--strict", help="Exit 3 when a self-check fires (the file is "
+                                    "still written, with its warnings)."),
         force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
@@ -204,7 +252,8 @@ def _stereo_cmd(cal: typer.Typer) -> None:
                              fix_intrinsics=fix_intrinsics, prior=prior, weights=weights,
                              depth_kind=depth_kind, depth_samples=depth_samples, depth_model=depth_model,
                              fix_k3=fix_k3, pitch_match=pitch_match, detections=detections,
-                             exclude=list(exclude), force=force, json_out=json_out)
+                             exclude=list(exclude), holdout=holdout, folds=folds,
+                             self_checks=not no_self_checks, strict=strict, force=force, json_out=json_out)
 
 
 def _note(msg: str) -> None:
@@ -219,8 +268,8 @@ def _note(msg: str) -> None:
 
 def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intrinsics=False, prior=None,
                          weights=None, depth_kind=None, depth_samples=500, depth_model="scale_offset",
-                         fix_k3=False, pitch_match=False, detections=None, exclude=(), force=False,
-                         json_out=False) -> dict:
+                         fix_k3=False, pitch_match=False, detections=None, exclude=(), holdout=0, folds=0,
+                         self_checks=True, strict=False, force=False, json_out=False) -> dict:
     """Parse, call tofcal.calibrate.calibrate_pair, write calib.json, print the summary."""
     from ..calibrate import PairJobOptions, calibrate_pair, parse_weights
 
@@ -229,10 +278,11 @@ def calibrate_stereo_cli(capture_set, *, board, output, no_depth=False, fix_intr
                           fix_intrinsics=fix_intrinsics, weights=w, depth_kind=depth_kind,
                           depth_samples=depth_samples, depth_model=depth_model, fix_k3=fix_k3,
                           pitch_match=pitch_match, exclude=tuple(exclude),
-                          detections=str(detections) if detections else None)
+                          detections=str(detections) if detections else None, holdout=holdout, folds=folds,
+                          self_checks=self_checks)
     return _run_job(capture_set, board, output, force,
                     lambda cs, brd, progress: calibrate_pair(cs, brd, opts, progress=progress, on_note=_note),
-                    lambda d: _print_stereo_summary(d, json_out=json_out))
+                    lambda d: _print_stereo_summary(d, json_out=json_out), strict=strict)
 
 
 def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
@@ -252,9 +302,14 @@ def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
         "cameras": {k: {"K": c["K"], "dist": c["dist"], "std": c["std"], "rms_px": c["rms_px"]}
                     for k, c in d["cameras"].items()},
     }
+    if "validation" in d:
+        summary["validation"] = d["validation"]
+    if d.get("checks"):
+        summary["checks"] = {k: d["checks"][k] for k in ("warnings", "excluded_views") if k in d["checks"]}
     if json_out:
         out.print(json.dumps(summary, indent=2), markup=False)
         return
+    _print_validation(d)
     t = Table(title="tofcal calibrate stereo")
     t.add_column("quantity")
     t.add_column("value", justify="right")

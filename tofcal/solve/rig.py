@@ -194,6 +194,7 @@ class RigResult:
     info: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     excluded: dict[str, str] = field(default_factory=dict)
+    depth_pixels: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # {tof: {view: (N, 2) px}}
 
     def transform(self, dst: str, src: str) -> tuple[np.ndarray, np.ndarray]:
         """(R_dst_src, t_dst_src_mm): points of camera ``src`` into camera ``dst``."""
@@ -794,6 +795,7 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
     offs = data.offsets()
     residuals: dict[str, dict[str, np.ndarray]] = {k: {} for k in sig0}
     observed: dict[str, dict[str, np.ndarray]] = {k: {} for k in sig0}
+    depth_pixels: dict[str, dict[str, np.ndarray]] = {c: {} for c in models}
     for (key, kind, ci), n in zip(data.blocks(), data.n_rows):
         o = data.block_obs(kind, ci)
         a = offs[key]
@@ -808,6 +810,8 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
             if np.any(sel):
                 residuals[key][vname] = res[sel]
                 observed[key][vname] = val[sel]
+                if kind != "reproj":
+                    depth_pixels[names[ci]][vname] = o.pix[sel]
 
     depth_fits: dict[str, DepthFit] = {}
     for cam in models:
@@ -852,7 +856,8 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         std=std, ext_std=ext_std, depth=depth_fits, views=view_names, R_ref_board=st.R_ref_board,
         t_ref_board_mm=st.t_ref_board_mm, residuals=residuals, observed=observed, sigmas=dict(pooled),
         weights={k: 1.0 / v for k, v in pooled.items()}, view_sigmas={k: v.copy() for k, v in sig.items()},
-        covariance=cov_scaled, param_names=lay.names, info=info, warnings=warnings, excluded=excluded)
+        covariance=cov_scaled, param_names=lay.names, info=info, warnings=warnings, excluded=excluded,
+        depth_pixels=depth_pixels)
 
 
 def _convert_lens(cam: CameraModel, lens_model: str) -> CameraModel:

@@ -144,6 +144,7 @@ class StereoResult:
     info: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     excluded: dict[str, str] = field(default_factory=dict)
+    depth_pixels: dict[str, np.ndarray] = field(default_factory=dict)  # {view: (N, 2) ToF px of the depth samples}
 
     @property
     def rig(self) -> Rig:
@@ -303,7 +304,7 @@ def stereo_result(res: RigResult, excluded: dict[str, str] | None = None) -> Ste
         sigmas={k: res.sigmas[b] for k, b in _BLOCKS.items()}, weights={k: res.weights[b] for k, b in _BLOCKS.items()},
         valid_range_mm=dfit.valid_range_mm, view_sigmas={k: res.view_sigmas[b] for k, b in _BLOCKS.items()},
         observed=observed, covariance=res.covariance, param_names=names, info=info, warnings=res.warnings,
-        excluded={**res.excluded, **(excluded or {})})
+        excluded={**res.excluded, **(excluded or {})}, depth_pixels=dict(res.depth_pixels.get("tof", {})))
 
 
 # --- results file ------------------------------------------------------------------------------
