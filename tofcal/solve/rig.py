@@ -140,6 +140,7 @@ class RigOptions:
     max_iterations: int = 100
     outlier_sigma: float = 5.0
     per_view_weights: bool = True
+    noise_cap: float = 10.0
     seed: int = 0
 
 
@@ -214,13 +215,15 @@ def camera_from_vector(intr: np.ndarray, size: tuple[int, int], lens_model: str,
 
 
 def init_intrinsics(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int], *,
-                    lens_model: str, fix_k3: bool, fix_tangential: bool, name: str) -> CameraModel:
-    """Intrinsics to start the joint solve from (tofcal.solve.single: Zhang + LM)."""
+                    lens_model: str, fix_k3: bool, fix_tangential: bool, name: str,
+                    return_sigma: bool = False):
+    """Intrinsics to start the joint solve from (tofcal.solve.single: Zhang + LM); with
+    ``return_sigma`` (camera, its noise sigma px per axis alone)."""
     from .single import calibrate_single
 
     r = calibrate_single(obj, img, size, lens_model=lens_model, fix_k3=fix_k3,
                          fix_tangential=fix_tangential, reject_outliers=False, name=name)
-    return r.camera
+    return (r.camera, float(r.sigma_px)) if return_sigma else r.camera
 
 
 def pnp(obj: np.ndarray, img: np.ndarray, cam: CameraModel) -> tuple[np.ndarray, np.ndarray]:
@@ -458,6 +461,13 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
     (reprojection, 1/px) and ``<tof>.depth`` (1/mm); missing blocks are estimated from the
     data (pixel noise from leverage-corrected residuals after a first pass, depth noise
     first from the plane fits), per view (``per_view_weights``) shrunk towards the pooled.
+    A camera calibrated alone for the start has its pooled pixel sigma capped at
+    ``noise_cap`` x that noise alone (0: no cap): a misfit depth model cannot inflate the
+    pixel sigmas without bound and so lower their weight.
+    The result's ``sigmas`` are what the joint residuals say (``info["residual_sigmas"]``);
+    ``weights`` are 1 / the sigmas the solve used. Passes before the last only estimate the
+    weights and need not converge. The first pass starts each view down-weighted by its
+    cameras' disagreement at the start (:func:`start_disagreement`).
     Raises SolveError for too few usable views, cameras not tied to the rest, degenerate
     geometry or no convergence; InputError for inconsistent inputs.
     """
@@ -523,14 +533,15 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         return obj_all[np.asarray(ids, int)], np.asarray(px, float).reshape(-1, 2)
 
     init: dict[str, CameraModel] = {}
+    noise_alone: dict[str, float] = {}  # each camera's pixel noise in its own calibration
     for c in cams:
         if c.init is not None:
             init[c.name] = c.init
         else:
             pairs = [obs(v, c.name) for v in used if v.n(c.name) >= mp]
-            init[c.name] = init_intrinsics([p[0] for p in pairs], [p[1] for p in pairs], c.image_size,
-                                           lens_model=c.lens_model, fix_k3=opt.fix_k3,
-                                           fix_tangential=opt.fix_tangential, name=c.name)
+            init[c.name], noise_alone[c.name] = init_intrinsics(
+                [p[0] for p in pairs], [p[1] for p in pairs], c.image_size, lens_model=c.lens_model,
+                fix_k3=opt.fix_k3, fix_tangential=opt.fix_tangential, name=c.name, return_sigma=True)
         if tuple(init[c.name].image_size) != tuple(c.image_size):
             s = init[c.name].image_size
             raise InputError(f"{c.tag} intrinsics are for {s[0]}x{s[1]} images, the images are "
@@ -724,28 +735,55 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
     for k, wv in weights.items():
         sig0[k] = 1.0 / wv
     sig = {k: np.full(V, v) for k, v in sig0.items()}  # per view
+    if opt.per_view_weights:
+        # a view whose cameras disagree at the start (unsynchronized shots: kinect2-alberttjc
+        # 0003 and 0078, 2-4 px off) starts down-weighted in every camera: at equal weights its
+        # residuals dominated the first pass and pulled the solve into a curved valley of the
+        # poorly determined principal points (--no-depth: no convergence after 100 iterations;
+        # 15 iterations without those views). Later passes estimate each view's sigma anyway.
+        f_v = start_disagreement(st, data, [c.image_size for c in cams], [c.lens_model for c in cams])
+        for k in names:
+            if k not in weights:
+                sig[k] = sig[k] * f_v
     pooled = dict(sig0)
     live = [key for key, _, _ in data.blocks()]
     estimated = [k for k in sig0 if k not in weights]
     passes: list[dict[str, Any]] = []
+    anchor = {k: v for k, v in noise_alone.items() if opt.noise_cap > 0 and k in estimated and v > 0}
+    resid_sigmas: dict[str, float] = {}
     n_outliers = {c: 0 for c in models}
     rejected_pts: dict[str, dict[str, int]] = {c: {} for c in names}
     info_lm = None
     for pass_no in range(5):
         w = {k: 1.0 / sig[k] for k in sig}
         st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=opt.max_iterations)
-        if not info_lm.converged:
+        # a pass before the last only estimates the weights (iteratively reweighted): it need
+        # not converge; the last solve below must
+        if not info_lm.converged and not (opt.per_view_weights and estimated):
             raise SolveError(f"{'stereo' if len(names) == 2 else 'rig'} solve did not converge: {info_lm.message} "
                              f"(last cost {info_lm.cost:.6g}, initial {info_lm.initial_cost:.6g})")
         r, new = _residual_sigmas(st, data, lay, w, per_view=opt.per_view_weights)
-        passes.append({"sigmas": dict(pooled), "cost": info_lm.cost, "iterations": info_lm.iterations})
+        passes.append({"sigmas": dict(pooled), "cost": info_lm.cost, "iterations": info_lm.iterations,
+                       "converged": bool(info_lm.converged)})
         if pass_no == 0 and opt.outlier_sigma > 0:
             r, new = _reject_outliers(st, data, lay, w, r, new, opt, used, rejected_pts, n_outliers)
         change = 0.0
         for k in estimated:
             if k in new:
-                change = max(change, float(np.max(np.abs(new[k][1] / sig[k] - 1.0))))
-                pooled[k], sig[k] = new[k]
+                resid_sigmas[k] = new[k][0]
+                nk = new[k]
+                if k in anchor and nk[0] > opt.noise_cap * anchor[k]:
+                    # a camera's pooled pixel noise may grow to noise_cap x its noise alone (its
+                    # single calibration), no further: a misfit model (a wrong depth kind)
+                    # otherwise inflates the pixel sigmas, which lowers the pixel weights, which
+                    # lets the depth bend the solve further (--depth-kind radial on
+                    # kinect2-alberttjc: colour fx ran to 1507, alone 1053). Not the detector
+                    # noise itself: the joint residuals also hold what the cameras legitimately
+                    # disagree on (kinect2: colour/IR timing jitter, 4x the IR noise alone)
+                    f = opt.noise_cap * anchor[k] / nk[0]
+                    nk = (nk[0] * f, nk[1] * f)
+                change = max(change, float(np.max(np.abs(nk[1] / sig[k] - 1.0))))
+                pooled[k], sig[k] = nk
         if change < 0.02 and pass_no > 0:
             break
     for cam, per in rejected_pts.items():
@@ -838,6 +876,8 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         "variance_factor": var_factor, "depth_outliers_dropped": n_outliers,
         "rejected_points": rejected_pts, "depth_only": sorted(depth_only), "use_depth": use_depth,
         "weights_estimated": estimated, "tree": [list(e) for e in tree],
+        "noise_alone": dict(noise_alone), "noise_anchored": sorted(anchor),
+        "residual_sigmas": {k: float(v) for k, v in resid_sigmas.items()},
         "shared_views": {f"{a}-{b}": n for (a, b), n in shared.items()},
         "depth_samples": {c: {k: s.counts for k, s in samples[c].items()} for c in models},
         "plane_rms_mm": {c: {k: s.plane.rms_mm for k, s in samples[c].items() if s.plane is not None}
@@ -854,10 +894,39 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         R_ref_cam={c: st.R_ref_cam[ci].copy() for ci, c in enumerate(names)},
         t_ref_cam_mm={c: st.t_ref_cam_mm[ci].copy() for ci, c in enumerate(names)},
         std=std, ext_std=ext_std, depth=depth_fits, views=view_names, R_ref_board=st.R_ref_board,
-        t_ref_board_mm=st.t_ref_board_mm, residuals=residuals, observed=observed, sigmas=dict(pooled),
+        t_ref_board_mm=st.t_ref_board_mm, residuals=residuals, observed=observed,
+        sigmas={**pooled, **{k: v for k, v in resid_sigmas.items() if k in pooled}},
         weights={k: 1.0 / v for k, v in pooled.items()}, view_sigmas={k: v.copy() for k, v in sig.items()},
         covariance=cov_scaled, param_names=lay.names, info=info, warnings=warnings, excluded=excluded,
         depth_pixels=depth_pixels)
+
+
+def start_disagreement(st: P.State, data: P.Data, sizes, lens_models, *, k: float = 1.0) -> np.ndarray:
+    """(V,) factor >= 1 per view: its worst camera's rms reprojection error at the starting
+    state (board pose from the first camera that saw it, moved with the starting extrinsics)
+    over ``k`` x the median view's; 1 for views that fit as well as most."""
+    from ..geometry import project_points
+
+    V = len(st.R_ref_board)
+    e = np.zeros(V)
+    for ci, o in enumerate(data.reproj):
+        if not len(o.vi):
+            continue
+        cam = camera_from_vector(st.intr[ci], sizes[ci], lens_models[ci], data.cameras[ci])
+        Rc, tc = st.R_ref_cam[ci], st.t_ref_cam_mm[ci]
+        for i in np.unique(o.vi):
+            sel = o.vi == i
+            R_cb = Rc.T @ st.R_ref_board[i]
+            t_cb = Rc.T @ (st.t_ref_board_mm[i] - tc)
+            X = o.X[sel] @ R_cb.T + t_cb
+            if np.any(X[:, 2] <= 0):
+                continue
+            d = o.uv[sel] - project_points(X, cam)
+            e[i] = max(e[i], float(np.sqrt(np.mean(np.sum(d * d, axis=1)))))
+    med = float(np.median(e[e > 0])) if np.any(e > 0) else 0.0
+    if not med > 0:
+        return np.ones(V)
+    return np.maximum(1.0, e / (k * med))
 
 
 def _convert_lens(cam: CameraModel, lens_model: str) -> CameraModel:
