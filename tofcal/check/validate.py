@@ -224,8 +224,6 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
     from ..capture import CaptureSet, load_capture_set, read_depth
     from ..detect.stage import DetectionSet, detect_set
     from ..formats import load_any
-    from ..solve.depth_samples import extract_depth_samples
-    from ..solve.rig import rotated_ids
 
     notes: list[str] = []
     if isinstance(calib, dict):
@@ -284,7 +282,6 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
     else:
         ds = detect_set(cs, brd, cameras=streams, jobs=jobs)
 
-    obj_all = brd.object_points()
     pts: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {n: {} for n in names}
     for n in names:
         s = specs[n].image_stream
@@ -292,6 +289,52 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
             det = ds.get(stem, s)
             if det is not None and det.found and det.n_points >= 6:
                 pts[n][stem] = (np.asarray(det.ids, int), np.asarray(det.points_px, float).reshape(-1, 2))
+    views_by_stem = {v.stem: v for v in cs.views}
+
+    def depth_of(tof: str, stem: str):
+        dstream = specs[tof].streams.get("depth")
+        p = views_by_stem[stem].path(dstream) if dstream else None
+        return None if p is None else read_depth(p, unit_mm=cs.config.depth_unit_mm)
+
+    for tof in [n for n in names if cal.kinds[n] == "tof"]:
+        dstream = specs[tof].streams.get("depth")
+        if not dstream or dstream not in cs.folders:
+            notes.append(f"camera {tof}: no depth maps in {cs.root}: depth not validated")
+    res = _measure(cal, names, brd, pts, stems, depth_of, depth_kind or None, cs.config.depth_kind, seed, notes)
+    res.calibration, res.capture_set, res.in_sample = source, str(cs.root), bool(used_any)
+    return res
+
+
+def validate_points(calib: dict[str, Any], board, points: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]], *,
+                    depth_maps: dict[str, dict[str, np.ndarray]] | None = None, depth_kind: str = "z",
+                    seed: int = 0) -> ValidationResult:
+    """:func:`validate` on observations in memory (no capture set, no detector).
+
+    calib : a results dict (any version). points : {view: {camera: (ids (N,) int indices
+    into ``board.object_points()``, px (N, 2) detected px)}}; depth_maps : {view: {ToF
+    camera: (h, w) depth, mm, NaN or 0 invalid}}; depth_kind : the maps' kind when the
+    calibration does not say.
+    """
+    notes: list[str] = []
+    cal = _calibration(calib, "calibration", notes)
+    names = list(cal.cameras)
+    stems = list(points)
+    pts = {n: {v: (np.asarray(p[n][0], int), np.asarray(p[n][1], float).reshape(-1, 2))
+               for v, p in points.items() if n in p and len(p[n][0]) >= 6} for n in names}
+    dm = depth_maps or {}
+    res = _measure(cal, names, board, pts, stems, lambda tof, stem: (dm.get(stem) or {}).get(tof), None,
+                   depth_kind, seed, notes)
+    res.calibration = "calibration"
+    return res
+
+
+def _measure(cal: _Cal, names: list[str], brd, pts, stems: list[str], depth_of, depth_kind: str | None,
+             default_kind: str, seed: int, notes: list[str]) -> ValidationResult:
+    """The transfer and depth measurements of :func:`validate` (see there)."""
+    from ..solve.depth_samples import extract_depth_samples
+    from ..solve.rig import rotated_ids
+
+    obj_all = brd.object_points()
 
     # --- reprojection transfer --------------------------------------------------------------------
     rows: list[dict[str, Any]] = []
@@ -336,20 +379,13 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
     depth_rows: list[dict[str, Any]] = []
     dres: dict[tuple[str, str], list[np.ndarray]] = {}
     rng = np.random.default_rng(seed)
-    views_by_stem = {v.stem: v for v in cs.views}
     for tof in [n for n in names if cal.kinds[n] == "tof"]:
-        dstream = specs[tof].streams.get("depth")
-        if not dstream or dstream not in cs.folders:
-            notes.append(f"camera {tof}: no depth maps in {cs.root}: depth not validated")
-            continue
         model, params, kind_cal = cal.depth[tof]
-        kind = depth_kind or kind_cal or cs.config.depth_kind
+        kind = depth_kind or kind_cal or default_kind
         cam_t = cal.cameras[tof]
         for stem in stems:
-            p = views_by_stem[stem].path(dstream)
-            if p is None:
-                continue
             dmap = None
+            loaded = False
             for src in [n for n in names if n != tof] + [tof]:
                 if stem not in pts[src]:
                     continue
@@ -359,12 +395,14 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
                     continue
                 R_ts, t_ts = cal.transform(tof, src)
                 R_tb, t_tb = R_ts @ pose[0], R_ts @ pose[1] + t_ts
-                if dmap is None:
-                    dmap = read_depth(p, unit_mm=cs.config.depth_unit_mm)
-                    if (dmap.shape[1], dmap.shape[0]) != tuple(cam_t.image_size):
-                        notes.append(f"{p}: depth map is {dmap.shape[1]}x{dmap.shape[0]}, the {tof} camera "
+                if not loaded:
+                    dmap, loaded = depth_of(tof, stem), True
+                    if dmap is not None and (dmap.shape[1], dmap.shape[0]) != tuple(cam_t.image_size):
+                        notes.append(f"view {stem}: depth map is {dmap.shape[1]}x{dmap.shape[0]}, the {tof} camera "
                                      f"{cam_t.image_size[0]}x{cam_t.image_size[1]}: skipped")
-                        break
+                        dmap = None
+                if dmap is None:
+                    break
                 s = extract_depth_samples(dmap, brd, cam_t, R_tb, t_tb, depth_kind=kind, view=stem,
                                           max_samples=VALIDATE_DEPTH_SAMPLES, rng=rng)
                 if s.n == 0:
@@ -378,9 +416,8 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
     for (src, tof), rs in dres.items():
         depth.append({"src": src, "tof": tof, "own_pose": src == tof, "n_views": len(rs),
                       **_depth_row(np.concatenate(rs))})
-    return ValidationResult(calibration=source, capture_set=str(cs.root), views=stems,
-                            in_sample=bool(used_any), transfer=transfer, transfer_views=rows, depth=depth,
-                            depth_views=depth_rows, notes=notes)
+    return ValidationResult(calibration="", capture_set="", views=list(stems), in_sample=False, transfer=transfer,
+                            transfer_views=rows, depth=depth, depth_views=depth_rows, notes=notes)
 
 
 def holdout_views(stems: Sequence[str], k: int) -> list[str]:

@@ -24,17 +24,19 @@ def register(app: typer.Typer) -> None:
                                                   "`tofcal detect` (not detected again)."),
         all_views: bool = typer.Option(False, "--all-views", help="Every view, also those the calibration "
                                        "used (in-sample: optimistic)."),
+        view: list[str] = typer.Option([], "--view", help="Validate on this view only (repeatable; default: the "
+                                       "views the calibration did not use)."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the validation JSON here "
                                               "(for `tofcal report --validation`)."),
         per_view: bool = typer.Option(True, "--per-view/--no-per-view", help="Print the per-view table."),
         force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
         json_out: bool = typer.Option(False, "--json", help="Print the validation as JSON on stdout."),
     ) -> None:
-        validate_cli(calib, capture_set, board=board, detections=detections, all_views=all_views, output=output,
-                     per_view=per_view, force=force, json_out=json_out)
+        validate_cli(calib, capture_set, board=board, detections=detections, all_views=all_views, views=list(view),
+                     output=output, per_view=per_view, force=force, json_out=json_out)
 
 
-def validate_cli(calib, capture_set, *, board=None, detections=None, all_views=False, output=None,
+def validate_cli(calib, capture_set, *, board=None, detections=None, all_views=False, views=(), output=None,
                  per_view=True, force=False, json_out=False) -> dict:
     """Parse, call tofcal.check.validate.validate, print, write."""
     from ..capture import load_capture_set
@@ -57,7 +59,12 @@ def validate_cli(calib, capture_set, *, board=None, detections=None, all_views=F
         warn(p)
     if detections is None:
         info(f"detecting the board in {capture_set}")
-    res = validate(calib, cs, board=brd, detections=detections, views="all" if all_views else "unseen")
+    from ..errors import UsageError
+
+    if views and all_views:
+        raise UsageError("--view and --all-views: pass one of them")
+    res = validate(calib, cs, board=brd, detections=detections,
+                   views=list(views) if views else ("all" if all_views else "unseen"))
     d = res.to_dict()
     if json_out:
         out.file.write(dumps(d))
