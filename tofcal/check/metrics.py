@@ -123,8 +123,12 @@ def square_levels(img: np.ndarray, det: Detection, board: Board) -> dict[str, fl
 
     Samples every square (and the margin squares) next to the detected corners, at
     3x3 points in its middle third, through the homography. Returns black, white (image
-    units), contrast = (white - black) / full scale, noise (robust std inside the squares)
-    and cnr = (white - black) / noise; None when not a checkerboard or too few samples.
+    units), contrast = |white - black| / full scale, noise (robust std inside the squares),
+    cnr = |white - black| / noise and ``inverted`` (the squares the board model calls black
+    are the brighter ones: a board printed the other way round, or IR-bright ink; the
+    detectors do not mind, so neither do the magnitudes: kinect2-alberttjc's colour and IR
+    are both inverted, and a signed contrast said "IR too dark" for all 40 views);
+    None when not a checkerboard or too few samples.
     """
     if board.kind != "checkerboard" or not det.found:
         return None
@@ -161,9 +165,10 @@ def square_levels(img: np.ndarray, det: Detection, board: Board) -> dict[str, fl
     w_med = float(np.median(np.concatenate(samples_w)))
     resid = np.concatenate([s - np.median(s) for s in samples_b + samples_w])
     noise = float(1.4826 * np.median(np.abs(resid)))
-    diff = w_med - b_med
+    diff = abs(w_med - b_med)
     return {"black": b_med, "white": w_med, "contrast": float(diff / full_scale(img)),
-            "noise": noise, "cnr": float(diff / noise) if noise > 0 else float("inf")}
+            "noise": noise, "cnr": float(diff / noise) if noise > 0 else float("inf"),
+            "inverted": bool(w_med < b_med)}
 
 
 def region_contrast(img: np.ndarray, region: np.ndarray) -> float | None:

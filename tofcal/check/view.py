@@ -390,10 +390,14 @@ def _ir_figures(row: ViewCheck, cam: str, ir: np.ndarray, region: np.ndarray | N
         f["nosignal_board"] = float((nos & reg).sum() / n)
         f["sharpness_px"] = M.sharpness_px(img8, det, board)
         f["board_fraction"] = float(reg.mean())
+        f["inverted"] = lv_enh["inverted"] if lv_enh else None
         dark = []
-        if f["contrast_enhanced"] is not None and f["contrast_enhanced"] < th.ir_contrast_warn:
+        found_here = det is not None and det.found
+        # a low contrast where the board was found in this very image is contradicted by the
+        # detection: figures only (the warning is for views the detector then fails on)
+        if not found_here and f["contrast_enhanced"] is not None and f["contrast_enhanced"] < th.ir_contrast_warn:
             dark.append(f"contrast {f['contrast_enhanced']:.2f} < {th.ir_contrast_warn:g}")
-        if f["cnr_enhanced"] is not None and f["cnr_enhanced"] < th.ir_cnr_warn:
+        if not found_here and f["cnr_enhanced"] is not None and f["cnr_enhanced"] < th.ir_cnr_warn:
             dark.append(f"contrast/noise {f['cnr_enhanced']:.1f} < {th.ir_cnr_warn:g}")
         if dark:
             row.add(stream_code(cam, "ir_dark"), f"{lab} too dark even after enhancement ({', '.join(dark)})")
