@@ -25,6 +25,9 @@ _EXPORTS = {
     "calibrate_pair": "tofcal.calibrate", "PairJobOptions": "tofcal.calibrate", "PairCalibration": "tofcal.calibrate",
     "calibrate_camera": "tofcal.calibrate", "CameraJobOptions": "tofcal.calibrate",
     "CameraCalibration": "tofcal.calibrate",
+    # checking a calibration on views it never saw (and the solve's self-checks)
+    "validate": "tofcal.check.validate", "validate_points": "tofcal.check.validate",
+    "ValidationResult": "tofcal.check.validate",
     # the solvers on observations
     "solve_rig": "tofcal.solve.rig", "RigView": "tofcal.solve.rig", "RigCamera": "tofcal.solve.rig",
     "RigOptions": "tofcal.solve.rig", "RigResult": "tofcal.solve.rig",
