@@ -825,8 +825,8 @@ def self_checked(once, cs: CaptureSet, brd: Board, opt, *, progress: bool = Fals
         for f in fv:
             excluded[f.values["view"]] = f.message
             findings.append(f)
-            note(f"self-check: {f.message}")
-        note(f"self-check: solving again without view{'s' if len(excluded) > 1 else ''} {', '.join(excluded)}")
+        note(f"self-check: the cameras disagree on view{'s' if len(excluded) > 1 else ''} {', '.join(excluded)} "
+             f"(warnings below); solving again without {'them' if len(excluded) > 1 else 'it'}")
         job = once(cs, brd, replace(opt, exclude=tuple(opt.exclude) + tuple(excluded)), progress=False)
     d = job.results
     if len(singles) >= 2:  # borderline views: named, kept
