@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tofcal.board import Board
 from tofcal.check.selfcheck import (depth_kind_fits, depth_trend, disagreeing_views, intrinsics_moves,
                                     noise_ratios)
 from tofcal.depth_model import get_model
