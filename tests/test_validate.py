@@ -197,3 +197,29 @@ def test_strict_exits_3_when_a_self_check_fires(synth_set, run_cli, tmp_path):
     assert kinds[0]["median_abs_mm"]["z"] < kinds[0]["median_abs_mm"]["radial"]
     assert any("depth kind radial fits worse than z" in w for w in d["solve"]["warnings"])
     assert "self-check" in err
+
+
+def test_depth_model_auto_chooses_by_held_out_error(synth_set, run_cli, tmp_path):
+    """Every registered model cross-validated; the choice and the held-out numbers behind it
+    are in the file (the simplest model within one standard error of the best)."""
+    from tofcal.depth_model import REGISTRY
+
+    root, det = synth_set
+    calib = tmp_path / "c.json"
+    code, _, err = run_cli("calibrate", "stereo", root, "--detections", det, "-o", calib, "--depth-model", "auto",
+                           "--folds", "2", "--no-self-checks")
+    assert code == 0, err
+    d = json.loads(calib.read_text())
+    sel = d["depth_model_selection"]
+    assert set(sel["models"]) == set(REGISTRY) and d["depth_model"]["kind"] == sel["chosen"]
+    m = sel["models"]
+    best = min(v["heldout_depth_median_abs_mm"] for v in m.values())
+    ch = m[sel["chosen"]]
+    assert ch["heldout_depth_median_abs_mm"] <= best + m[min(m, key=lambda k: m[k]["heldout_depth_median_abs_mm"])][
+        "heldout_depth_se_mm"] + 1e-9
+    assert all(v["n_params"] >= ch["n_params"] for v in m.values()
+               if v["heldout_depth_median_abs_mm"] <= ch["heldout_depth_median_abs_mm"])
+    # rendered noise 3 mm per pixel (synth): any of these models predicts held-out depth to
+    # about its median |noise| 0.67 * 3 = 2 mm; a broken selection would show as more
+    assert ch["heldout_depth_median_abs_mm"] < 3.0
+    assert "--depth-model auto: chose" in err

@@ -139,6 +139,8 @@ def _check_depth_options(depth_kind: str | None, depth_model: str) -> None:
 
     if depth_kind is not None and depth_kind not in ("z", "radial"):
         raise UsageError(f"--depth-kind must be z or radial, got {depth_kind!r}")
+    if depth_model == "auto":
+        return
     try:
         get_model(depth_model)
     except InputError as e:
@@ -672,7 +674,9 @@ def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResu
     streams = list(dict.fromkeys(_image_streams(cs).values()))
     ds = detections_for(cs, brd, opt.detections, streams, progress=progress, jobs=opt.jobs)
     opt = replace(opt, detections=ds)
-    if opt.holdout or opt.folds:
+    if opt.depth_model == "auto":
+        job = _auto_depth_model(once, cs, brd, opt, progress, note)
+    elif opt.holdout or opt.folds:
         job = _held_out(once, cs, brd, opt, progress, note)
     elif opt.self_checks:
         job = self_checked(once, cs, brd, opt, progress=progress, on_note=note)
@@ -683,6 +687,64 @@ def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResu
     if isinstance(job.results.get("provenance"), dict):
         job.results["provenance"]["options"].update({"holdout": opt.holdout, "folds": opt.folds,
                                                      "self_checks": opt.self_checks})
+    return job
+
+
+def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, note) -> JobResult:
+    """``--depth-model auto``: every registered depth model, each cross-validated (``--folds
+    K``, default 4; or ``--holdout K``), the one with the smallest held-out depth error (median
+    |corrected - board plane| along the ToF rays, board posed from the other camera) kept;
+    the comparison goes into ``results["depth_model_selection"]``. Chosen by held-out error,
+    not by training fit (a model with more terms always fits its own views better)."""
+    from .depth_model import REGISTRY
+
+    if not opt.use_depth:
+        raise UsageError("--depth-model auto needs the depth residuals (not with --no-depth)")
+    base = replace(opt, folds=opt.folds or (0 if opt.holdout else 4))
+    scores: dict[str, dict[str, Any]] = {}
+    jobs: dict[str, JobResult] = {}
+    best = None
+    for name in REGISTRY:
+        note(f"--depth-model auto: cross-validating {name}")
+        try:
+            job = _held_out(once, cs, brd, replace(base, depth_model=name), progress, lambda m: None)
+        except SolveError as e:
+            scores[name] = {"error": str(e)}
+            note(f"--depth-model auto: {name}: {e}")
+            continue
+        v = job.results.get("validation") or {}
+        dep = [s for s in v.get("depth") or [] if not s.get("own_pose")]
+        tr = {f"{s['src']}->{s['dst']}": s["median_view_rms_px"] for s in v.get("transfer") or []}
+        if not dep:
+            raise SolveError("--depth-model auto: no held-out depth error to choose by (no depth maps on the "
+                             "held-out views?)")
+        score = float(np.median([s["median_abs_mm"] for s in dep]))
+        per_view = [r["median_abs_mm"] for r in v.get("depth_views") or [] if r["src"] != r["tof"]]
+        se = float(np.std(per_view) / np.sqrt(len(per_view))) if len(per_view) > 1 else 0.0
+        scores[name] = {"heldout_depth_median_abs_mm": score, "heldout_depth_se_mm": se,
+                        "heldout_depth_bias_mm": dep[0]["bias_mm"], "heldout_transfer_px": tr,
+                        "n_params": REGISTRY[name].n_params, "method": v.get("method")}
+        note(f"--depth-model auto: {name}: held-out depth median |error| {score:.2f} mm, transfer "
+             + ", ".join(f"{k} {x:.3f} px" for k, x in tr.items()))
+        jobs[name] = job
+        if best is None or score < best[0]:
+            best = (score, name, job)
+    if best is None:
+        raise SolveError("--depth-model auto: no depth model could be solved: "
+                         + "; ".join(f"{k}: {v.get('error')}" for k, v in scores.items()))
+    # the simplest model within one standard error of the best (a more flexible model wins
+    # ties by noise alone)
+    lim = best[0] + scores[best[1]]["heldout_depth_se_mm"]
+    name = min((k for k in jobs if scores[k]["heldout_depth_median_abs_mm"] <= lim),
+               key=lambda k: (scores[k]["n_params"], scores[k]["heldout_depth_median_abs_mm"]))
+    job = jobs[name]
+    note(f"--depth-model auto: chose {name} (the simplest within one standard error, {lim - best[0]:.2f} mm, "
+         f"of the smallest held-out depth error, {best[1]}'s {best[0]:.2f} mm)")
+    job.results["depth_model_selection"] = {"chosen": name, "by": "held-out depth median |error| (mm): the "
+                                            "simplest model within one standard error of the best",
+                                            "models": scores}
+    if isinstance(job.results.get("provenance"), dict):
+        job.results["provenance"]["options"]["depth_model"] = f"auto -> {name}"
     return job
 
 

@@ -47,7 +47,8 @@ def _rig_cmd(cal: typer.Typer) -> None:
         depth_kind: Optional[str] = typer.Option(None, "--depth-kind", help="z or radial (default: rig.toml)."),
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
-                                        help="scale_offset, offset or scale_offset_quadratic."),
+                                        help="scale_offset, offset, scale_offset_quadratic, or auto (each "
+                                             "cross-validated, the smallest held-out depth error kept)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
@@ -227,7 +228,8 @@ def _stereo_cmd(cal: typer.Typer) -> None:
         depth_kind: Optional[str] = typer.Option(None, "--depth-kind", help="z or radial (default: rig.toml)."),
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
-                                        help="scale_offset, offset or scale_offset_quadratic."),
+                                        help="scale_offset, offset, scale_offset_quadratic, or auto (each "
+                                             "cross-validated, the smallest held-out depth error kept)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in both cameras."),
         pitch_match: bool = typer.Option(False, "--pitch-match",
                                          help="Detect RGB corners on an image rescaled to the ToF pixel pitch."),
