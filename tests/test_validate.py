@@ -223,3 +223,43 @@ def test_depth_model_auto_chooses_by_held_out_error(synth_set, run_cli, tmp_path
     # about its median |noise| 0.67 * 3 = 2 mm; a broken selection would show as more
     assert ch["heldout_depth_median_abs_mm"] < 3.0
     assert "--depth-model auto: chose" in err
+
+
+def test_n_camera_rig_every_pair():
+    """A three-camera rig (two colour + ToF, schema v2 kind rig): transfer for every ordered
+    pair, colour -> colour included, and depth from each colour camera's pose."""
+    from rig_sim import make_ideal_rig, robot_rig
+
+    cams = robot_rig()
+    views, rig = make_ideal_rig(BOARD, cams, n_views=8, seed=2)
+    d = {"schema": "tofcal.results", "schema_version": 2, "kind": "rig",
+         "rig": {"reference": cams[0].name, "cameras": [c.name for c in cams]}, "cameras": {}}
+    for c in cams:
+        b = c.model.to_dict()
+        b.update(kind=c.kind, extrinsics={"to": cams[0].name, "R": c.R_ref_cam.tolist(), "t_mm": c.t_ref_cam_mm.tolist()})
+        if c.kind == "tof":
+            b.update(depth_model={"kind": "scale_offset", "scale": c.depth_params[0], "offset_mm": c.depth_params[1]},
+                     depth_kind=c.depth_kind)
+        d["cameras"][c.name] = b
+    pts = {v.view: dict(v.points) for v in views}
+    depth = {v.view: {k: m for k, m in v.depth.items()} for v in views}
+    res = validate_points(d, BOARD, pts, depth_maps=depth)
+    names = [c.name for c in cams]
+    pairs = {(s["src"], s["dst"]) for s in res.transfer}
+    both = {(a, b) for a in names for b in names if a != b
+            and any(a in p and b in p for p in pts.values())}
+    assert pairs == both and len(pairs) == 6
+    # true extrinsics: as in the two-camera test, 2-D rms^2 = 2 sigma_dst^2 (the destination's
+    # corner noise) + (f_dst / f_src)^2 6 sigma_src^2 / N (the source's PnP pose error, N = 54
+    # corners); approximate scaling (baselines, distortion): +-35 %
+    by = {c.name: c for c in cams}
+    for s in res.transfer:
+        a, b = by[s["src"]], by[s["dst"]]
+        expect = np.sqrt(2 * b.sigma_px ** 2 + (b.model.fx / a.model.fx) ** 2 * 6 * a.sigma_px ** 2 / BOARD.n_points)
+        assert s["rms_px"] == pytest.approx(expect, rel=0.35), s
+    tof = next(c for c in cams if c.kind == "tof")
+    dsrc = {s["src"] for s in res.depth if s["tof"] == tof.name}
+    assert dsrc == set(names)
+    for s in res.depth:
+        # the rendered depth noise: median |res| = 0.6745 sigma x scale, +-10 %
+        assert s["median_abs_mm"] == pytest.approx(0.6745 * tof.sigma_depth_mm * tof.depth_params[0], rel=0.1)
