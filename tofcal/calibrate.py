@@ -165,7 +165,11 @@ class RigJobOptions:
     lens_models : {camera: model} overriding rig.toml's (default opencv5).
     depth_kind : None = rig.toml's ``[depth] kind`` (z when not set).
     weights : {block key: 1 / sigma}; block keys are camera names and ``<tof>.depth``.
-    detections : a detections.json to reuse instead of detecting.
+    detections : a detections.json (or a DetectionSet) to reuse instead of detecting.
+    holdout / folds : K views held out and validated on / K-fold cross-validation.
+    self_checks : the joint solve's self-checks (:func:`self_checked`).
+    prior_models : {camera: CameraModel} priors given as models (over ``priors``).
+    depth_model ``"auto"``: each registered model cross-validated (:func:`_auto_depth_model`).
     """
 
     reference: str | None = None
@@ -358,6 +362,7 @@ class PairJobOptions:
     priors : ``--prior`` values ([rgb=|tof=]FILE); fix_intrinsics holds every camera with one.
     weights : {"rgb", "tof", "depth"} -> 1 / sigma. depth_kind : None = rig.toml's.
     pitch_match : detect the RGB corners on images resized to the ToF pixel pitch.
+    holdout, folds, self_checks, prior_models, depth_model "auto" : as in RigJobOptions.
     """
 
     use_depth: bool = True
@@ -672,6 +677,7 @@ def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResu
     if opt.detections is None:
         note(f"detecting the board in {cs.root}")
     streams = list(dict.fromkeys(_image_streams(cs).values()))
+    given = opt.detections
     ds = detections_for(cs, brd, opt.detections, streams, progress=progress, jobs=opt.jobs)
     opt = replace(opt, detections=ds)
     if opt.depth_model == "auto":
@@ -687,6 +693,8 @@ def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResu
     if isinstance(job.results.get("provenance"), dict):
         job.results["provenance"]["options"].update({"holdout": opt.holdout, "folds": opt.folds,
                                                      "self_checks": opt.self_checks})
+        if isinstance(given, (str, os.PathLike)):
+            job.results["provenance"]["options"]["detections"] = str(given)
     return job
 
 
