@@ -77,13 +77,13 @@ def test_true_calibration_validates_within_noise(ideal, v1):
 
 def test_perturbed_extrinsic_is_detected(ideal):
     views, rig = ideal
-    pts, depth = _observations(views)
-    good = validate_points(_calib(rig), BOARD, pts, depth_maps=depth)
+    pts, _ = _observations(views)
+    good = validate_points(_calib(rig), BOARD, pts)
     # 0.3 deg more rotation about the ToF y axis moves every ToF point by f_tof * 0.3 deg
     # = 262 * 0.005236 = 1.37 px (up to ~1.5 px off-axis, (1 + x^2) f), on top of the
     # 0.17 px noise: rms between 1.2 and 1.8 px, several times the correct calibration's
     bad_R = rig.R_rgb_tof @ R_from_rvec(np.radians([0.0, 0.3, 0.0]))
-    bad = validate_points(_calib(rig, bad_R), BOARD, pts, depth_maps=depth)
+    bad = validate_points(_calib(rig, bad_R), BOARD, pts)
     g, b = good.summary("rgb", "tof")["rms_px"], bad.summary("rgb", "tof")["rms_px"]
     assert 1.2 < b < 1.8 and b > 5 * g
     assert bad.summary("tof", "rgb")["rms_px"] > 3 * good.summary("tof", "rgb")["rms_px"]
@@ -115,10 +115,10 @@ def test_holdout_and_folds_are_deterministic_and_cover():
 
 def test_merge_pools_the_folds(ideal):
     views, rig = ideal
-    pts, depth = _observations(views)
+    pts, _ = _observations(views)
     stems = list(pts)
-    parts = [validate_points(_calib(rig), BOARD, {s: pts[s] for s in f}, depth_maps=depth) for f in folds(stems, 2)]
-    whole = validate_points(_calib(rig), BOARD, pts, depth_maps=depth)
+    parts = [validate_points(_calib(rig), BOARD, {s: pts[s] for s in f}) for f in folds(stems, 2)]
+    whole = validate_points(_calib(rig), BOARD, pts)
     m = merge(parts)
     assert m.summary("rgb", "tof")["n_points"] == whole.summary("rgb", "tof")["n_points"]
     assert m.summary("rgb", "tof")["rms_px"] == pytest.approx(whole.summary("rgb", "tof")["rms_px"], rel=1e-9)
@@ -189,7 +189,7 @@ def test_strict_exits_3_when_a_self_check_fires(synth_set, run_cli, tmp_path):
     root, det = synth_set
     calib = tmp_path / "c.json"
     code, _, err = run_cli("calibrate", "stereo", root, "--detections", det, "-o", calib, "--depth-kind", "radial",
-                           "--strict")
+                           "--depth-samples", "100", "--strict")
     assert code == 3, err
     d = json.loads(calib.read_text())
     kinds = [f for f in d["checks"]["findings"] if f["check"] == "depth_kind"]
