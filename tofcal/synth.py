@@ -959,10 +959,12 @@ def _write_raw_view(out_dir: Path, stem: str, tof: CameraModel, R_ref_tof: np.nd
 
 def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, force: bool = False,
                on_view: Callable[[int, int], None] | None = None,
-               argv: list[str] | None = None, raw: Any = None) -> dict[str, Any]:
+               argv: list[str] | None = None, raw: Any = None, rig: Rig | None = None) -> dict[str, Any]:
     """Render the capture set of ``cfg`` into ``out_dir``; returns the truth dict written.
 
-    Writes ``rgb/NNNN.png`` (8-bit BGR), ``ir/NNNN.png`` (uint16 amplitude),
+    ``rig`` : the true rig to render (default :func:`true_rig` of ``cfg``; a fleet unit's own
+    intrinsics, mounting and depth model, tofcal.synth_fleet); its image sizes must be
+    ``cfg``'s. Writes ``rgb/NNNN.png`` (8-bit BGR), ``ir/NNNN.png`` (uint16 amplitude),
     ``depth/NNNN.png`` (uint16 mm, 0 invalid), ``rig.toml`` and ``truth.json`` (results
     schema, kind "truth"; its ``files`` maps every written image to its sha256). With ``raw``
     (a :class:`tofcal.synth_raw.RawSpec`) also ``raw/NNNN.npy`` (4 F, h, w) uint16 four-bucket
@@ -976,8 +978,12 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, force: bool = Fa
     from .formats.results import provenance, sha256_file, write_results, write_text_atomic
 
     out_dir = Path(out_dir)
+    if rig is None:
+        rig = true_rig(cfg)
+    elif (tuple(rig.rgb.image_size), tuple(rig.tof.image_size)) != (cfg.rgb_size, cfg.tof_size):
+        raise InputError(f"synth: the rig's image sizes {rig.rgb.image_size} / {rig.tof.image_size} are not the "
+                         f"config's {cfg.rgb_size} / {cfg.tof_size}")
     _prepare_out(out_dir, force)
-    rig = true_rig(cfg)
     poses = sample_poses(cfg, rig)
     truth = truth_dict(cfg, rig, poses)
     files: dict[str, str] = {}

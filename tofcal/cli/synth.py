@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
                                 "or phone (main, fisheye ultra-wide, ToF)."),
         board: str = typer.Option("checkerboard:9x6:40", "--board", help="Board spec, e.g. checkerboard:9x6:40 "
                                   "or holes:8x8:70:40:800x600."),
-        views: int = typer.Option(20, "--views", help="Number of views."),
+        views: int = typer.Option(None, "--views", help="Number of views (default 20; 8 per unit with --fleet)."),
         seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same bytes)."),
         tof_size: str = typer.Option(None, "--tof-size", help="pair only: ToF image size WxH, default 320x240 "
                                      "(intrinsics scale with it)."),
@@ -53,6 +53,13 @@ def register(app: typer.Typer) -> None:
                                    "and spheres (depth edges, occlusions, textured and untextured surfaces, a "
                                    "patch too dark for the ToF), with the true z-depth of every camera in "
                                    "truth/<camera>/<stem>.npy (docs/synth.md, Scenes)."),
+        fleet: int = typer.Option(None, "--fleet", min=1, help="A production line instead of one set: N units of "
+                                  "the pair rig in OUT/<unit_id>/ with unit-to-unit spread and planted defects "
+                                  "(decentred lens, loose ToF mount, wrong depth offset, too few views, truncated "
+                                  "image), listed in OUT/fleet_truth.json, with OUT/design.json and OUT/gates.toml "
+                                  "(docs/batch.md). Default sizes 640x480 / 240x180."),
+        no_defects: bool = typer.Option(False, "--no-defects", help="--fleet: plant no defects."),
+        jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="--fleet: units rendered at once (processes)."),
         raw: bool = typer.Option(False, "--raw", help="boards: also the ToF's raw four-bucket frames at 20 and 100 MHz "
                                  "in raw/<stem>.npy ((8, h, w) uint16, rig.toml [tof]) with the true radial "
                                  "distance in truth/raw/<stem>.npy and the mixed pixels in "
@@ -64,6 +71,11 @@ def register(app: typer.Typer) -> None:
         from ..synth import SynthConfig, check_out_dir
         from ..synth_rigs import RIGS, RigSynthConfig, synthesize_rig
 
+        if fleet is not None:
+            return _fleet(out_dir, fleet, rig=rig, board=board, views=views, seed=seed, rgb_size=rgb_size,
+                          tof_size=tof_size, no_noise=no_noise, depth_kind=depth_kind, force=force,
+                          defects=not no_defects, jobs=jobs, scene=scene, raw=raw, scale=scale)
+        views = 20 if views is None else views
         if rig not in RIGS:
             raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
         if raw and scene:
@@ -126,3 +138,36 @@ def register(app: typer.Typer) -> None:
             wrote(out_dir / sub)
         wrote(out_dir / "rig.toml")
         wrote(out_dir / "truth.json")
+
+
+def _fleet(out_dir: Path, n: int, *, rig: str, board: str, views: int | None, seed: int, rgb_size: str | None,
+           tof_size: str | None, no_noise: bool, depth_kind: str, force: bool, defects: bool, jobs: int,
+           scene: bool, raw: bool, scale: float) -> None:
+    """``synth --fleet N``: tofcal.synth_fleet.synthesize_fleet."""
+    import sys
+    import time
+    from dataclasses import replace
+
+    from ..errors import UsageError
+    from ..synth_fleet import DEFECTS, FleetSynthConfig, synthesize_fleet
+
+    if rig != "pair" or scene or raw or scale != 1.0:
+        raise UsageError("--fleet: units are of the pair rig (no --rig, --scene, --raw or --scale)")
+    base = FleetSynthConfig().synth
+    sz = {"rgb_size": parse_size(rgb_size, "--rgb-size") if rgb_size else base.rgb_size,
+          "tof_size": parse_size(tof_size, "--tof-size") if tof_size else base.tof_size}
+    cfg = FleetSynthConfig(n_units=n, seed=seed, defects=DEFECTS if defects else (), synth=replace(
+        base, board=board, n_views=8 if views is None else views, noise=not no_noise, depth_kind=depth_kind, **sz))
+    info(f"synth: fleet of {n} units of the pair rig ({cfg.synth.rgb_size[0]}x{cfg.synth.rgb_size[1]} colour, "
+         f"{cfg.synth.tof_size[0]}x{cfg.synth.tof_size[1]} ToF, {cfg.synth.n_views} views), seed {seed}, "
+         f"{len(cfg.defects)} planted defects")
+    t0 = time.perf_counter()
+    with progress() as bar:
+        task = bar.add_task("rendering units", total=n)
+        truth = synthesize_fleet(cfg, out_dir, force=force, jobs=jobs, argv=sys.argv,
+                                 on_unit=lambda done, total: bar.update(task, completed=done))
+    out.print(f"{n} units rendered in {time.perf_counter() - t0:.1f} s; defects: "
+              + (", ".join(f"{u} {d}" for u, d in truth["defects"].items()) or "none"))
+    wrote(out_dir / "fleet_truth.json")
+    wrote(out_dir / "design.json")
+    wrote(out_dir / "gates.toml")
