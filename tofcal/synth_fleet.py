@@ -198,6 +198,13 @@ def gates_toml() -> str:
         "]\n"
         "# absolute limits, no baseline\n"
         'fail_if_absolute = ["rms_px>0.5"]\n'
+        "\n"
+        "# capture-check limits for production sets of 8 views (the defaults want 11 or more):\n"
+        "# 8 stratified views cover 60-67 % of the images here, a 4-view set about 25 %\n"
+        "[check]\n"
+        "pairs_fail = 6\n"
+        "pairs_warn = 8\n"
+        "coverage_fail = 0.45\n"
     )
 
 
