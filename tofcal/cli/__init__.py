@@ -41,10 +41,11 @@ def _global(
 
 
 def _register() -> None:
-    from . import (batch, calibrate, capture_check, demo, detect, enhance, export, fuse, pattern, register, report, synth,
-                   tof_depth)
+    from . import (batch, calibrate, capture_check, demo, detect, enhance, export, fleet, fuse, pattern, register, report,
+                   synth, tof_depth)
 
-    for mod in (capture_check, detect, enhance, report, export, pattern, synth, register, fuse, tof_depth, batch, demo):
+    for mod in (capture_check, detect, enhance, report, export, pattern, synth, register, fuse, tof_depth, batch, fleet,
+                demo):
         mod.register(app)
     calibrate.register(app)
 
