@@ -221,7 +221,7 @@ def fleet_plots(summary: dict[str, Any]) -> list[tuple[str, str, bytes, str]]:
 
 
 # --- HTML ---------------------------------------------------------------------------------------
-_SORT_JS = """
+_SORT_JS = r"""
 (function(){var t=document.getElementById('units');if(!t)return;var hs=t.tHead.rows[0].cells;
 for(var i=0;i<hs.length;i++){(function(i){hs[i].style.cursor='pointer';hs[i].addEventListener('click',function(){
 var b=t.tBodies[0],rows=Array.prototype.slice.call(b.rows),asc=hs[i].getAttribute('data-dir')!=='asc';
@@ -229,7 +229,8 @@ rows.sort(function(a,c){var x=a.cells[i].getAttribute('data-v'),y=c.cells[i].get
 var nx=parseFloat(x),ny=parseFloat(y);var r=(!isNaN(nx)&&!isNaN(ny))?nx-ny:String(x).localeCompare(String(y));
 return asc?r:-r;});for(var k=0;k<rows.length;k++){b.appendChild(rows[k]);}
 for(var j=0;j<hs.length;j++){hs[j].removeAttribute('data-dir');}hs[i].setAttribute('data-dir',asc?'asc':'desc');
-document.body.setAttribute('data-sorted',String(i));});})(i);}})();
+document.body.setAttribute('data-sorted',String(i));});})(i);}
+var m=/sort=(\d+)/.exec(location.hash);if(m&&hs[+m[1]]){hs[+m[1]].click();}})();
 """
 
 
