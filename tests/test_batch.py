@@ -179,17 +179,9 @@ def _unit_workers() -> list[int]:
     return out
 
 
-def test_worker_killed_unit_crash_and_hang(fleet, tmp_path, monkeypatch):
+def test_worker_killed_mid_unit_the_unit_is_redone(fleet, tmp_path):
     out, truth = fleet
-    good = sorted(u["id"] for u in truth["units"] if u["defect"] is None)
-    bad = sorted(u["id"] for u in truth["units"] if u["defect"] == "wrong_depth_offset")
-    crash, hang = "crash", "hang"
-    for name in (crash, hang):  # two more units: links to a good unit's set under other ids
-        (tmp_path / name).symlink_to(out / good[0], target_is_directory=True)
-    m = tmp_path / "units.json"
-    m.write_text(json.dumps([{"id": u, "path": str(out / u)} for u in good + bad]
-                            + [{"id": n, "path": str(tmp_path / n)} for n in (crash, hang)]))
-    monkeypatch.setenv("TOFCAL_BATCH_TEST_HOOK", f"{crash}:exit,{hang}:hang")
+    ids = sorted(u["id"] for u in truth["units"] if u["defect"] in (None, "wrong_depth_offset"))
     killed: list[int] = []
 
     def on_progress(e):
@@ -199,13 +191,29 @@ def test_worker_killed_unit_crash_and_hang(fleet, tmp_path, monkeypatch):
                 os.kill(pids[0], signal.SIGKILL)  # a Dask worker with a unit in flight
                 killed.append(pids[0])
 
-    res = run_batch(m, tmp_path / "RUN", gates=out / "gates.toml", workers=2, time_limit_s=8,
+    res = run_batch(_manifest(tmp_path, out, ids), tmp_path / "RUN", gates=out / "gates.toml", workers=2,
                     on_progress=on_progress)
     assert killed, "no busy worker found to kill"
     rows = _rows(tmp_path / "RUN")
-    assert sorted(rows) == sorted(good + bad + [crash, hang]) and res.total == len(rows)
-    assert all(r["attempts"] == 1 for r in rows.values())
-    for u in good + bad:  # the unit in flight on the killed worker was redone elsewhere
-        assert rows[u]["status"] == "done", (u, rows[u]["error"])
-    assert rows[crash]["status"] == "failed" and "died (exit code 3)" in rows[crash]["error"]
-    assert rows[hang]["status"] == "failed" and "time limit of 8 s" in rows[hang]["error"]
+    assert sorted(rows) == ids and res.done == len(ids)
+    assert all(r["status"] == "done" and r["attempts"] == 1 for r in rows.values()), \
+        {u: r["error"] for u, r in rows.items()}
+
+
+def test_a_unit_that_crashes_or_hangs_is_recorded_and_the_batch_goes_on(fleet, tmp_path, monkeypatch):
+    out, truth = fleet
+    good = next(u["id"] for u in truth["units"] if u["defect"] is None)
+    units = ["crash", "hang", "crash2"]
+    for name in units:  # links to a good unit's set under other ids; the hooks stop them before any work
+        (tmp_path / name).symlink_to(out / good, target_is_directory=True)
+    m = tmp_path / "units.json"
+    m.write_text(json.dumps({"units": [{"id": n, "path": str(tmp_path / n)} for n in units]}))
+    monkeypatch.setenv("TOFCAL_BATCH_TEST_HOOK", "crash:exit,hang:hang,crash2:exit")
+    res = run_batch(m, tmp_path / "RUN", gates=out / "gates.toml", workers=2, time_limit_s=3)
+    rows = _rows(tmp_path / "RUN")
+    assert sorted(rows) == sorted(units) and res.failed == 3
+    for n in ("crash", "crash2"):  # the next unit of that worker gets a fresh unit process
+        assert rows[n]["status"] == "failed" and rows[n]["error"].endswith("the unit process died (exit code 3)")
+        assert rows[n]["error"].startswith(str(tmp_path / n))
+    assert rows["hang"]["status"] == "failed" and "stopped after the time limit of 3 s" in rows["hang"]["error"]
+    assert 3 <= rows["hang"]["wall_s"] < 30

@@ -227,9 +227,9 @@ def _run_on_dask(todo, run_dir, board, gates, ohash, seq, run_id, store, time_li
     try:
         futures, meta = [], {}
         for u, ih in todo:
-            task = {"id": u.id, "path": str(Path(u.path).resolve()),
-                    "rig_toml": None if u.rig_toml is None else str(Path(u.rig_toml).resolve()),
-                    "unit_dir": str((run_dir / "units" / u.id).resolve()), "board": board,
+            task = {"id": u.id, "path": str(Path(u.path).absolute()),
+                    "rig_toml": None if u.rig_toml is None else str(Path(u.rig_toml).absolute()),
+                    "unit_dir": str((run_dir / "units" / u.id).absolute()), "board": board,
                     "gates": gates.to_task(), "report_plots": bool(report_plots), "time_limit_s": float(time_limit_s)}
             fut = client.submit(dask_unit, task, key=f"tofcal-unit-{u.id}-{os.urandom(4).hex()}", pure=False)
             meta[fut.key] = (u, ih, time.time())

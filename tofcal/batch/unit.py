@@ -223,6 +223,12 @@ def _child_main() -> None:
     out_fd = os.dup(1)
     os.dup2(2, 1)
     inp, outp = Connection(os.dup(0), writable=False), Connection(out_fd, readable=False)
+    # import the pipeline before saying ready: the time limit then measures a unit's own work
+    from .. import calibrate, report  # noqa: F401
+    from ..check import run  # noqa: F401
+    from ..detect import stage  # noqa: F401
+
+    outp.send("ready")
     while True:
         try:
             task = inp.recv()
@@ -252,6 +258,14 @@ class UnitRunner:
         self._recv = Connection(os.dup(self.proc.stdout.fileno()), writable=False)
         self.proc.stdin.close()
         self.proc.stdout.close()
+        try:
+            ok = self._recv.poll(300.0) and self._recv.recv() == "ready"
+        except (EOFError, OSError):
+            ok = False
+        if not ok:
+            rc = self.proc.poll()
+            self.stop()
+            raise RuntimeError(f"the unit process did not start (exit code {rc})")
 
     def stop(self) -> None:
         if self.proc is not None:
@@ -266,9 +280,14 @@ class UnitRunner:
         self.proc = None
 
     def run(self, task: dict[str, Any], time_limit_s: float | None) -> dict[str, Any]:
+        t0 = time.time()
         if self.proc is None or self.proc.poll() is not None:
             self.stop()
-            self._start()
+            try:
+                self._start()
+            except RuntimeError as e:
+                return {"id": task["id"], "status": "failed", "verdict": None, "started_at": t0, "timings": {},
+                        "error": f"{task['path']}: {e}", "finished_at": time.time()}
         t0 = time.time()
         base = {"id": task["id"], "status": "failed", "verdict": None, "started_at": t0,
                 "worker": f"{os.uname().nodename}:{self.proc.pid}", "timings": {}}

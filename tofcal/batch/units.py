@@ -100,8 +100,8 @@ def _read_manifest(p: Path) -> list[Unit]:
         if not r.get("id") or not r.get("path"):
             raise InputError(f"{p}: unit {i + 1}: needs an id and a path")
         rt = r.get("rig_toml") or None
-        out.append(Unit(str(r["id"]), (base / str(r["path"])).resolve(),
-                        None if rt is None else (base / str(rt)).resolve()))
+        out.append(Unit(str(r["id"]), (base / str(r["path"])).absolute(),
+                        None if rt is None else (base / str(rt)).absolute()))
     if not out:
         raise InputError(f"{p}: the manifest lists no units")
     return out
