@@ -226,7 +226,7 @@ _SORT_JS = r"""
 for(var i=0;i<hs.length;i++){(function(i){hs[i].style.cursor='pointer';hs[i].addEventListener('click',function(){
 var b=t.tBodies[0],rows=Array.prototype.slice.call(b.rows),asc=hs[i].getAttribute('data-dir')!=='asc';
 rows.sort(function(a,c){var x=a.cells[i].getAttribute('data-v'),y=c.cells[i].getAttribute('data-v');
-var nx=parseFloat(x),ny=parseFloat(y);var r=(!isNaN(nx)&&!isNaN(ny))?nx-ny:String(x).localeCompare(String(y));
+var nx=x===''?-Infinity:parseFloat(x),ny=y===''?-Infinity:parseFloat(y);var r=(!isNaN(nx)&&!isNaN(ny))?nx-ny:String(x).localeCompare(String(y));
 return asc?r:-r;});for(var k=0;k<rows.length;k++){b.appendChild(rows[k]);}
 for(var j=0;j<hs.length;j++){hs[j].removeAttribute('data-dir');}hs[i].setAttribute('data-dir',asc?'asc':'desc');
 document.body.setAttribute('data-sorted',String(i));});})(i);}
