@@ -200,20 +200,35 @@ def test_worker_killed_mid_unit_the_unit_is_redone(fleet, tmp_path):
         {u: r["error"] for u, r in rows.items()}
 
 
-def test_a_unit_that_crashes_or_hangs_is_recorded_and_the_batch_goes_on(fleet, tmp_path, monkeypatch):
+def test_on_an_existing_cluster_a_crash_and_a_hang_are_recorded_and_the_rest_is_the_same(fleet, first_run,
+                                                                                          tmp_path, monkeypatch):
+    """--scheduler ADDRESS: the same numbers as the local cluster's; a unit that kills its
+    process and one that hangs are recorded and the batch goes on."""
+    import logging
+
+    from dask.distributed import LocalCluster
+
     out, truth = fleet
+    run0, _, _ = first_run
     good = next(u["id"] for u in truth["units"] if u["defect"] is None)
     units = ["crash", "hang", "crash2"]
     for name in units:  # links to a good unit's set under other ids; the hooks stop them before any work
         (tmp_path / name).symlink_to(out / good, target_is_directory=True)
     m = tmp_path / "units.json"
-    m.write_text(json.dumps({"units": [{"id": n, "path": str(tmp_path / n)} for n in units]}))
-    monkeypatch.setenv("TOFCAL_BATCH_TEST_HOOK", "crash:exit,hang:hang,crash2:exit")
-    res = run_batch(m, tmp_path / "RUN", gates=out / "gates.toml", workers=2, time_limit_s=3)
+    m.write_text(json.dumps({"units": [{"id": n, "path": str(tmp_path / n)} for n in units]
+                             + [{"id": good, "path": str(out / good), "time_limit_s": 600}]}))
+    monkeypatch.setenv("TOFCAL_BATCH_TEST_HOOK", "crash:exit,hang:hang,crash2:exit")  # before the workers start
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      silence_logs=logging.ERROR) as cluster:
+        res = run_batch(m, tmp_path / "RUN", gates=out / "gates.toml", scheduler=cluster.scheduler_address,
+                        time_limit_s=3)
+    assert res.workers.startswith(cluster.scheduler_address)
     rows = _rows(tmp_path / "RUN")
-    assert sorted(rows) == sorted(units) and res.failed == 3
+    assert sorted(rows) == sorted(units + [good]) and res.failed == 3 and res.done == 1
     for n in ("crash", "crash2"):  # the next unit of that worker gets a fresh unit process
         assert rows[n]["status"] == "failed" and rows[n]["error"].endswith("the unit process died (exit code 3)")
         assert rows[n]["error"].startswith(str(tmp_path / n))
     assert rows["hang"]["status"] == "failed" and "stopped after the time limit of 3 s" in rows["hang"]["error"]
     assert 3 <= rows["hang"]["wall_s"] < 30
+    before = _rows(run0)[good]
+    assert rows[good]["metrics"] == before["metrics"] and rows[good]["verdict"] == before["verdict"] == "pass"

@@ -46,13 +46,17 @@ _EXPORTS = {
     "tof_depth": "tofcal.depth.tof", "tof_depth_set": "tofcal.depth.tof", "TofDepthOptions": "tofcal.depth.tof",
     "TofDepthJobOptions": "tofcal.depth.tof", "TofDepth": "tofcal.depth.tof", "TofDepthJob": "tofcal.depth.tof",
     "decode_raw": "tofcal.depth.tof", "unwrap": "tofcal.depth.tof",
+    # production lines: every unit on Dask into one SQLite store, and the fleet view
+    "run_batch": "tofcal.batch.run", "BatchResult": "tofcal.batch.run", "BatchGates": "tofcal.batch.run",
+    "load_gates": "tofcal.batch.run", "fleet_view": "tofcal.batch.fleet", "write_fleet_report": "tofcal.batch.fleet",
     # files
     "read_results": "tofcal.formats.results", "write_results": "tofcal.formats.results",
     "rig_view": "tofcal.formats.results", "load_any": "tofcal.formats", "export": "tofcal.formats",
     # ground truth
     "synthesize": "tofcal.synth", "SynthConfig": "tofcal.synth", "synthesize_rig": "tofcal.synth_rigs",
     "RigSynthConfig": "tofcal.synth_rigs", "synthesize_scene": "tofcal.synth_scene",
-    "compare_rig_to_truth": "tofcal.report.truth_rig",
+    "compare_rig_to_truth": "tofcal.report.truth_rig", "synthesize_fleet": "tofcal.synth_fleet",
+    "FleetSynthConfig": "tofcal.synth_fleet",
     # errors
     "TofcalError": "tofcal.errors", "InputError": "tofcal.errors", "SolveError": "tofcal.errors",
     "UsageError": "tofcal.errors",

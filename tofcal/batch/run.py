@@ -212,7 +212,7 @@ def _cluster(workers: int | None, scheduler: str | None):
         n = len(client.scheduler_info().get("workers", {}))
         return client, None, f"{scheduler} ({n} workers)"
     n = workers or max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster, f"local cluster of {n} worker processes"
 
@@ -230,7 +230,8 @@ def _run_on_dask(todo, run_dir, board, gates, ohash, seq, run_id, store, time_li
             task = {"id": u.id, "path": str(Path(u.path).absolute()),
                     "rig_toml": None if u.rig_toml is None else str(Path(u.rig_toml).absolute()),
                     "unit_dir": str((run_dir / "units" / u.id).absolute()), "board": board,
-                    "gates": gates.to_task(), "report_plots": bool(report_plots), "time_limit_s": float(time_limit_s)}
+                    "gates": gates.to_task(), "report_plots": bool(report_plots),
+                    "time_limit_s": float(u.time_limit_s or time_limit_s)}
             fut = client.submit(dask_unit, task, key=f"tofcal-unit-{u.id}-{os.urandom(4).hex()}", pure=False)
             meta[fut.key] = (u, ih, time.time())
             futures.append(fut)

@@ -5,7 +5,8 @@
 - a CSV with a header ``id,path[,rig_toml]`` or a JSON list of ``{"id", "path",
   "rig_toml"}`` objects (or ``{"units": [...]}``): paths relative to the manifest's folder.
 
-``rig_toml`` (optional) is a per-unit rig.toml used instead of the one in the set.
+``rig_toml`` (optional) is a per-unit rig.toml used instead of the one in the set;
+``time_limit_s`` (optional) the unit's own time limit (a unit kind known to take longer).
 """
 
 from __future__ import annotations
@@ -25,11 +26,13 @@ _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 @dataclass(frozen=True)
 class Unit:
-    """One unit: its id (a file-name-safe string), capture-set folder and optional rig.toml."""
+    """One unit: its id (a file-name-safe string), capture-set folder, optional rig.toml and
+    time limit (s; None: the run's)."""
 
     id: str
     path: Path
     rig_toml: Path | None = None
+    time_limit_s: float | None = None
 
 
 def _is_capture_set(folder: Path) -> bool:
@@ -69,6 +72,8 @@ def load_units(source: str | os.PathLike | list[Unit]) -> list[Unit]:
         seen.add(u.id)
         if not Path(u.path).is_dir():
             raise InputError(f"{where}: unit {u.id}: no such capture-set folder {u.path}")
+        if u.time_limit_s is not None and not u.time_limit_s > 0:
+            raise InputError(f"{where}: unit {u.id}: time_limit_s must be positive, got {u.time_limit_s}")
         if u.rig_toml is not None and not Path(u.rig_toml).is_file():
             raise InputError(f"{where}: unit {u.id}: no such rig.toml {u.rig_toml}")
     return units
@@ -92,7 +97,7 @@ def _read_manifest(p: Path) -> list[Unit]:
     elif p.suffix.lower() == ".csv":
         rows = list(csv.DictReader(text.splitlines()))
         if rows and not {"id", "path"} <= set(rows[0]):
-            raise InputError(f"{p}: the CSV header must name the columns id,path[,rig_toml]")
+            raise InputError(f"{p}: the CSV header must name the columns id,path[,rig_toml][,time_limit_s]")
     else:
         raise InputError(f"{p}: a manifest must be .csv or .json (or give a folder of unit sets)")
     out = []
@@ -100,8 +105,13 @@ def _read_manifest(p: Path) -> list[Unit]:
         if not r.get("id") or not r.get("path"):
             raise InputError(f"{p}: unit {i + 1}: needs an id and a path")
         rt = r.get("rig_toml") or None
+        tl = r.get("time_limit_s")
+        try:
+            tl = None if tl in (None, "") else float(tl)
+        except (TypeError, ValueError):
+            raise InputError(f"{p}: unit {r['id']}: time_limit_s must be a number, got {tl!r}") from None
         out.append(Unit(str(r["id"]), (base / str(r["path"])).absolute(),
-                        None if rt is None else (base / str(rt)).absolute()))
+                        None if rt is None else (base / str(rt)).absolute(), tl))
     if not out:
         raise InputError(f"{p}: the manifest lists no units")
     return out
