@@ -78,7 +78,6 @@ def _batch(units, run: Path, gates: Path, workers: int) -> dict:
         rows = st.units()
     unit_s = [r["wall_s"] for r in rows if r["wall_s"] is not None]
     n = len(rows)
-    worker_time = res.wall_s * workers
     starts = [r["started_at"] for r in rows if r.get("started_at")]
     ends = [r["written_at"] for r in rows if r.get("written_at")]
     span = (max(ends) - min(starts)) if starts and ends else res.wall_s

@@ -171,3 +171,36 @@ def test_fleet_report_in_chromium(tmp_path):
     order = re.findall(r'<tr class="[a-z]+" id="u-(u\d+)"', p.stdout)
     d2 = {u["id"]: (u["joint_d2"] if u["joint_d2"] is not None else -1) for u in summary["units"]}
     assert len(order) == N and [d2[u] for u in order] == sorted(d2[u] for u in order)
+
+
+def test_synth_fleet_cli_plants_the_defects(tmp_path, run_cli):
+    """synth --fleet: the defects land where fleet_truth.json says (tiny images: the truth file is what is tested)."""
+    code, out, err = run_cli("synth", tmp_path / "line", "--fleet", "6", "--seed", "4", "--views", "5",
+                             "--rgb-size", "320x240", "--tof-size", "120x90")
+    assert code == 0, err
+    t = json.loads((tmp_path / "line" / "fleet_truth.json").read_text())
+    assert t["schema"] == "tofcal.fleet_truth" and len(t["units"]) == 6
+    assert sorted(d for d in t["defects"].values()) == sorted(
+        ["decentred_lens", "loose_tof_mount", "wrong_depth_offset", "too_few_views", "truncated_image"])
+    design, spread = t["design"], t["spread"]
+    for u in t["units"]:
+        d, tr = u["defect"], u["truth"]
+        n_views = len(list((tmp_path / "line" / u["id"] / "rgb").glob("*.png")))
+        assert n_views == (4 if d == "too_few_views" else 5)
+        # a planted defect is far outside the spread (> 6 sigma), a good unit inside it (the spread's
+        # draws of 6 units stay within 6 sigma; the offsets are absolute, not scaled with the sizes)
+        dcx = tr["rgb_cx"] - design["rgb_cx"]
+        doff = tr["tof_depth_offset_mm"] - design["tof_depth_offset_mm"]
+        dt = np.linalg.norm([tr[f"tof_t{a}_mm"] - design[f"tof_t{a}_mm"] for a in "xyz"])
+        assert (abs(dcx - 28.0) < 6 * spread["rgb_centre_px"]) == (d == "decentred_lens")
+        assert (abs(doff - 25.0) < 6 * spread["depth_offset_mm"]) == (d == "wrong_depth_offset")
+        assert (dt > 6 * np.sqrt(3) * spread["mount_t_mm"]) == (d == "loose_tof_mount")
+        if d == "truncated_image":
+            from tofcal.capture import read_image
+
+            with pytest.raises(InputError, match="truncated"):
+                read_image(tmp_path / "line" / u["truncated_file"])
+    code, out, err = run_cli("synth", tmp_path / "line2", "--fleet", "5")
+    assert code == 1 and "need more than 5 units" in err
+    code, out, err = run_cli("synth", tmp_path / "line3", "--fleet", "6", "--rig", "robot")
+    assert code == 2 and "--fleet" in err
