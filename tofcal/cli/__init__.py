@@ -41,11 +41,11 @@ def _global(
 
 
 def _register() -> None:
-    from . import (calibrate, capture_check, demo, detect, enhance, export, fuse, pattern, refine, register, report,
-                   synth, tof_depth, validate)
+    from . import (batch, calibrate, capture_check, demo, detect, enhance, export, fleet, fuse, pattern, refine, register,
+                   report, synth, tof_depth, validate)
 
     for mod in (capture_check, detect, enhance, report, validate, export, pattern, synth, register, fuse, refine,
-                tof_depth, demo):
+                tof_depth, batch, fleet, demo):
         mod.register(app)
     calibrate.register(app)
 
