@@ -369,3 +369,39 @@ def test_synth_raw_on_the_robot_rig(tmp_path):
     e, c, v = map(np.concatenate, (e, c, v))
     hi = c > 0.5
     assert hi.mean() > 0.5 and (v & hi & (np.abs(e) > ambiguity_range_mm(100) / 2)).sum() == 0
+
+
+def test_synth_raw_of_scenes(tmp_path):
+    """`synth --scene --raw`: raw frames of the scenes (depth edges between boxes, spheres and the
+    wall: mixed pixels; dark patches: weak signal), decoded with the pair's guarantee (no wrong
+    wrap above confidence 0.5), and the mixed pixels trusted less than the rest."""
+    from tofcal.capture import load_capture_set
+    from tofcal.depth_model import DepthModel
+    from tofcal.synth import SynthConfig
+    from tofcal.synth_raw import RawSpec
+    from tofcal.synth_rigs import RigSynthConfig
+    from tofcal.synth_scene import synthesize_scene
+
+    cfg = RigSynthConfig(rig="robot", scale=0.5, synth=SynthConfig(n_views=2, seed=4))
+    truth = synthesize_scene(cfg, tmp_path / "sr", raw=RawSpec())
+    cs = load_capture_set(tmp_path / "sr")
+    assert cs.config.tof is not None and not cs.problems and "raw" in truth
+    tof = truth["cameras"]["tof"]
+    w, h = tof["image_size"]
+    dm = DepthModel.from_dict(tof["depth_model"])
+    spec = truth["raw"]
+    opt = TofDepthOptions(frequencies_mhz=spec["frequencies_mhz"], phase_offset_rad=spec["phase_offset_rad"])
+    e, c, v, m = [], [], [], []
+    for p in sorted((tmp_path / "sr" / "raw").glob("*.npy")):
+        q = np.load(p)
+        assert q.shape == (8, h, w)
+        r = tof_depth(q, opt)
+        e.append(r.depth_mm - dm.measured_from_true(np.load(tmp_path / "sr" / "truth" / "raw" / p.name).astype(float)))
+        c.append(r.confidence)
+        v.append(r.valid)
+        m.append(np.load(tmp_path / "sr" / "truth" / "raw_mixed" / p.name))
+    e, c, v, m = map(np.concatenate, (e, c, v, m))
+    hi = c > 0.5
+    assert m.any() and (~m).any()
+    assert hi.mean() > 0.5 and (v & hi & (np.abs(e) > ambiguity_range_mm(100) / 2)).sum() == 0
+    assert np.median(c[m]) < np.median(c[~m])

@@ -945,12 +945,20 @@ def _write_raw_view(out_dir: Path, stem: str, tof: CameraModel, R_ref_tof: np.nd
     """raw/<stem>.npy and its truth (tofcal.synth_raw) of the ToF camera ``tof`` (its pose in
     the reference frame) for the board pose of view ``view``; noise from the stream
     (seed, 300, view)."""
-    from .formats.results import sha256_file
-    from .synth_raw import npy_bytes, render_raw_board
+    from .synth_raw import render_raw_board
 
     rng = np.random.default_rng([cfg.seed, 300, view]) if cfg.noise else None
     frames, radial, mixed = render_raw_board(tof, R_ref_tof, t_ref_tof_mm, R_ref_board, t_ref_board_mm, cfg, spec,
                                              rng, depth_model=depth_model)
+    write_raw_arrays(out_dir, stem, frames, radial, mixed, files)
+
+
+def write_raw_arrays(out_dir: Path, stem: str, frames: np.ndarray, radial: np.ndarray, mixed: np.ndarray,
+                     files: dict[str, str]) -> None:
+    """raw/<stem>.npy, truth/raw/<stem>.npy and truth/raw_mixed/<stem>.npy (atomic), hashed in ``files``."""
+    from .formats.results import sha256_file
+    from .synth_raw import npy_bytes
+
     for rel, a in ((f"raw/{stem}.npy", frames), (f"truth/raw/{stem}.npy", radial),
                    (f"truth/raw_mixed/{stem}.npy", mixed)):
         _write_bytes_atomic(out_dir / rel, npy_bytes(a))

@@ -311,24 +311,35 @@ def render_scene_tof(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: n
     ``scene``: per sub-sample ir_white_counts * NIR reflectance * cos(incidence) *
     (near / range)^2 as for the board, the amplitude-weighted mean depth per pixel (mixed
     pixels at depth edges, ``cfg.depth_kind``), then :func:`tofcal.synth.tof_image_formation`."""
-    from .synth import _BAND_ROWS, distance_range_mm, subsample_rays, tof_image_formation
+    from .synth import tof_image_formation
 
-    xs, ys = subsample_rays(camera, cfg.tof_supersample)
     w, h = camera.image_size
-    near = distance_range_mm(cfg)[0]
     amp = np.empty((h, w))
     amp_depth = np.empty((h, w))
+    for r0, r1, a, s, norm in scene_tof_bands(camera, R_ref_cam, t_ref_cam_mm, scene, cfg):
+        d = s if cfg.depth_kind == "z" else s * norm
+        amp[r0:r1] = a.mean(axis=0)
+        amp_depth[r0:r1] = (a * d).mean(axis=0)
+    return tof_image_formation(amp, amp_depth, camera, cfg, rng, hot, depth_model=depth_model)
+
+
+def scene_tof_bands(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray, scene: Scene,
+                    cfg: SynthConfig):
+    """The ToF sub-samples of ``scene``, band by band, as :func:`tofcal.synth.board_tof_bands`:
+    yields (r0, r1, a, s, norm), a the sub-samples' amplitude (ir_white_counts * NIR reflectance
+    * cos(incidence) * (near / range)^2), s their z-depth (mm), norm the ray norms."""
+    from .synth import _BAND_ROWS, distance_range_mm, subsample_rays
+
+    xs, ys = subsample_rays(camera, cfg.tof_supersample)
+    h = camera.image_size[1]
+    near = distance_range_mm(cfg)[0]
     for r0 in range(0, h, _BAND_ROWS):
         r1 = min(r0 + _BAND_ROWS, h)
         x, y = xs[:, r0:r1], ys[:, r0:r1]
         s, obj, n, ta, tb = trace(scene, x, y, R_ref_cam, t_ref_cam_mm)
         _, ir, cos, _ = _shade(scene, obj, n, ta, tb, x, y, R_ref_cam)
         norm = np.sqrt(x * x + y * y + 1.0)
-        a = float(cfg.ir_white_counts) * ir * cos * (near / (s * norm)) ** 2
-        d = s if cfg.depth_kind == "z" else s * norm
-        amp[r0:r1] = a.mean(axis=0)
-        amp_depth[r0:r1] = (a * d).mean(axis=0)
-    return tof_image_formation(amp, amp_depth, camera, cfg, rng, hot, depth_model=depth_model)
+        yield r0, r1, float(cfg.ir_white_counts) * ir * cos * (near / (s * norm)) ** 2, s, norm
 
 
 def true_depth(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray, scene: Scene) -> np.ndarray:
@@ -415,7 +426,7 @@ def offline_calibration(truth: dict[str, Any], *, argv: list[str] | None = None)
 
 def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
                      on_view: Callable[[int, int], None] | None = None,
-                     argv: list[str] | None = None, ois: OisSpec | None = None) -> dict[str, Any]:
+                     argv: list[str] | None = None, ois: OisSpec | None = None, raw: Any = None) -> dict[str, Any]:
     """Render ``cfg.synth.n_views`` scene views of rig ``cfg`` (a RigSynthConfig) into ``out_dir``.
 
     Writes the capture layout of the rig (one folder per colour camera, the ToF's ``ir/``
@@ -426,17 +437,22 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
     ``ois`` (:class:`OisSpec`): one colour camera floats; each shot renders it as
     :func:`ois_camera` draws it, writes ``truth/ois/<stem>.json`` (the shot's camera: K, dist,
     extrinsics to the reference, what moved; also in truth.json's view as ``ois``) and the
-    offline calibration ``calib.json`` (:func:`offline_calibration`). Returns the truth dict written.
+    offline calibration ``calib.json`` (:func:`offline_calibration`). ``raw`` (a
+    :class:`tofcal.synth_raw.RawSpec`): also the first ToF camera's raw four-bucket frames of
+    every scene (raw/<stem>.npy, truth/raw/, truth/raw_mixed/: the mixed pixels at the scene's
+    depth edges) and rig.toml's [tof]. Returns the truth dict written.
     """
     from .formats.results import SCHEMA, provenance, sha256_file, write_bytes_atomic, write_json_atomic, \
         write_text_atomic
-    from .synth import _STEM_RE, _prepare_out, _write_png, distance_range_mm, hot_pixels
+    from .synth import _STEM_RE, _prepare_out, _raw_toml, _write_png, distance_range_mm, hot_pixels
     from .synth_rigs import _folders, rig_toml, truth_cameras
 
     out_dir = Path(out_dir)
     cameras, reference = cfg.cameras()
     folders = _folders(cameras)
     _prepare_out(out_dir, force, [f for fs in folders.values() for f in fs])
+    if raw is not None and not any(c.kind == "tof" for c in cameras.values()):
+        raise InputError(f"synth: --raw: the {cfg.rig} rig has no ToF camera")
     for name in cameras:  # stale truth maps of an earlier scene set
         d = out_dir / "truth" / name
         if d.is_dir():
@@ -495,6 +511,15 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
             write_bytes_atomic(out_dir / rel, _npy_bytes(z))
             files[rel] = sha256_file(out_dir / rel)
             truth_files[name] = rel
+        if raw is not None:  # the first ToF camera's raw frames of this scene
+            from .synth import write_raw_arrays
+            from .synth_raw import render_raw_bands
+
+            cam = next(c for c in shot.values() if c.kind == "tof")
+            rng = np.random.default_rng([scfg.seed, 300, i]) if scfg.noise else None
+            bands = scene_tof_bands(cam.model, cam.R_ref_cam, cam.t_ref_cam_mm, scene, scfg)
+            write_raw_arrays(out_dir, stem, *render_raw_bands(bands, cam.model, scfg, raw, rng,
+                                                              depth_model=depth_model), files)
         views.append({"view": stem, "scene": scene.to_dict(), "truth_depth": truth_files})
         if shot_truth is not None:
             views[-1]["ois"] = shot_truth
@@ -513,7 +538,11 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
              "truth_depth": {"kind": "z", "unit": "mm", "dtype": "float32",
                              "where": "pixel centres, each camera's own frame"},
              "files": files}
-    write_text_atomic(out_dir / "rig.toml", rig_toml(cfg, cameras, scene=True))
+    if raw is not None:
+        from .synth import raw_truth_entry
+
+        truth["raw"] = raw_truth_entry(raw)
+    write_text_atomic(out_dir / "rig.toml", rig_toml(cfg, cameras, scene=True) + ("" if raw is None else _raw_toml(raw)))
     truth["provenance"] = provenance(options=synth, argv=argv)
     write_json_atomic(out_dir / "truth.json", truth)
     if ois is not None:

@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
                                   "(docs/batch.md). Default sizes 640x480 / 240x180."),
         no_defects: bool = typer.Option(False, "--no-defects", help="--fleet: plant no defects."),
         jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="--fleet: units rendered at once (processes)."),
-        raw: bool = typer.Option(False, "--raw", help="boards: also the ToF's raw four-bucket frames at 20 and 100 MHz "
+        raw: bool = typer.Option(False, "--raw", help="also the ToF's raw four-bucket frames at 20 and 100 MHz "
                                  "in raw/<stem>.npy ((8, h, w) uint16, rig.toml [tof]) with the true radial "
                                  "distance in truth/raw/<stem>.npy and the mixed pixels in "
                                  "truth/raw_mixed/<stem>.npy (docs/synth.md, Raw ToF)."),
@@ -84,8 +84,6 @@ def register(app: typer.Typer) -> None:
         views = 20 if views is None else views
         if rig not in RIGS:
             raise UsageError(f"--rig: unknown rig {rig!r}; choose one of {', '.join(RIGS)}")
-        if raw and scene:
-            raise UsageError("--raw: boards only (the raw frames of --scene are not rendered yet)")
         if ois and not scene:
             raise UsageError("--ois: scenes only (add --scene)")
         if ois and rig == "pair":
@@ -112,11 +110,12 @@ def register(app: typer.Typer) -> None:
         with progress() as bar:
             task = bar.add_task("rendering", total=scfg.n_views)
             if scene:
-                from ..synth_scene import synthesize_scene
+                from ..synth_scene import OisSpec, synthesize_scene
 
-                from ..synth_scene import OisSpec
+                from ..synth_raw import RawSpec
 
                 truth = synthesize_scene(cfg, out_dir, force=force, ois=OisSpec() if ois else None,
+                                         raw=RawSpec() if raw else None,
                                          on_view=lambda done, total: bar.update(task, completed=done))
             else:
                 from ..synth_raw import RawSpec
