@@ -10,6 +10,12 @@ Checkerboard: ``(cols + 1) x (rows + 1)`` squares; the square at the top-left of
 area is black (as :meth:`tofcal.board.Board.is_black`). The plate outline is drawn as a
 dashed trim line when it fits on the page.
 
+ChArUco and AprilGrid: the squares / tags and corner squares as black rectangles, every
+marker cell as drawn by ``cv2.aruco.generateImageMarker`` (runs of black cells merged into
+one rectangle per row), the same texture the renderer uses (:meth:`Board.is_black`); the
+margin carries the spec, the dictionary, the sizes and the corner-id convention
+(docs/conventions.md).
+
 Hole plate: plate outline and holes as cut lines (red), centre crosses and hole numbers
 as marking lines (black), dimension lines (plate corner to the first hole, pitch, first to
 last hole, plate size) and a table of hole-centre coordinates measured from the plate's
@@ -23,6 +29,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import escape
+
+import numpy as np
 
 from .board import Board
 from .errors import InputError, UsageError
@@ -103,6 +111,8 @@ def layout(board: Board, *, page: str = "auto") -> Sheet:
     """The sheet for a board: checkerboard or hole-plate template."""
     if board.kind == "checkerboard":
         return _checkerboard_sheet(board, page)
+    if board.coded:
+        return _coded_sheet(board, page)
     return _holes_sheet(board, page)
 
 
@@ -146,6 +156,73 @@ def _checkerboard_sheet(board: Board, page: str) -> Sheet:
     summary = (f"{board.spec}: {nx}x{ny} squares of {sq:g} mm, checker area {area_w:g}x{area_h:g} mm "
                f"on {name} ({w:g}x{h:g} mm)")
     return Sheet(w, h, name, f"tofcal checkerboard {board.spec}", items, summary)
+
+
+def _coded_sheet(board: Board, page: str) -> Sheet:
+    from .board import marker_layout
+
+    o = board.pattern_outline_mm()
+    x_min, y_min = float(o[0, 0]), float(o[0, 1])
+    area_w, area_h = float(o[1, 0] - o[0, 0]), float(o[2, 1] - o[0, 1])
+    pw_plate, ph_plate = board.plate_mm
+    w, h, name = choose_page(area_w, area_h + 12.0, page)
+    ox, oy = (w - area_w) / 2.0, (h - area_h - 12.0) / 2.0   # page position of the pattern's corner
+    items: list[Item] = []
+    px, py = ox + (area_w - pw_plate) / 2.0, oy + (area_h - ph_plate) / 2.0
+    if px >= 0 and py >= 0 and px + pw_plate <= w and py + ph_plate <= h:
+        items.append(Item("rect", "plate", (px, py, pw_plate, ph_plate), stroke="#999999",
+                          width_mm=HAIRLINE_MM, dash=True))
+
+    def at(x: float, y: float) -> tuple[float, float]:
+        return ox + x - x_min, oy + y - y_min
+
+    ids, corners, bits = marker_layout(board)
+    if board.kind == "charuco":
+        sq = board.pitch_mm
+        nx, ny = board.squares
+        marked = {(int(np.floor(c[0, 1] / sq + 1)), int(np.floor(c[0, 0] / sq + 1))) for c in corners}
+        for j in range(ny):
+            for i in range(nx):
+                if (j, i) not in marked:
+                    items.append(Item("rect", "square", (*at((i - 1) * sq, (j - 1) * sq), sq, sq), fill=INK))
+        side = board.marker_mm
+        what = (f"{nx}x{ny} squares of {sq:g} mm, markers {side:g} mm, {board.dictionary}"
+                + (" (legacy pattern)" if board.legacy else ""))
+        ids_txt = (f"corner id k = row x {board.cols} + col, (0, 0) at the first inner corner "
+                   "(top-left); as OpenCV's CharucoBoard")
+    else:
+        T, g, P = board.pitch_mm, board.spacing * board.pitch_mm, board.tag_step_mm
+        for ky in range(board.rows + 1):
+            for kx in range(board.cols + 1):
+                items.append(Item("rect", "corner-square", (*at(kx * P - g, ky * P - g), g, g), fill=INK))
+        side = T
+        what = f"{board.cols}x{board.rows} tag36h11 tags of {T:g} mm, spacing {board.spacing:g} ({g:g} mm)"
+        ids_txt = ("Kalibr aprilgrid: tag 0 bottom-left; point ids as Kalibr's; tofcal origin at the "
+                   "top-left tag corner, y down")
+    n = bits.shape[1]
+    cell = side / n
+    for c, b in zip(corners, bits):
+        x0, y0 = c[0]
+        for r in range(n):
+            k = 0
+            while k < n:
+                if b[r, k]:
+                    e = k
+                    while e < n and b[r, e]:
+                        e += 1
+                    items.append(Item("rect", "marker-cell", (*at(x0 + k * cell, y0 + r * cell), (e - k) * cell,
+                                                              cell), fill=INK))
+                    k = e
+                else:
+                    k += 1
+    label = f"{board.spec}  -  {what}  -  print at 100 %, no fit-to-page"
+    y_text = oy + area_h + max(5.0, (ph_plate - area_h) / 2.0 + 4.0)
+    y_text = min(y_text, h - 8.0)
+    items.append(Item("text", "label", (ox, y_text), text=label, size_mm=2.6, fill=INK))
+    items.append(Item("text", "ids", (ox, y_text + 3.6), text=ids_txt, size_mm=2.2, fill=INK))
+    _scale_bar(items, ox + area_w - 100.0, y_text - 4.0 if area_w < 230 else y_text)
+    summary = f"{board.spec}: {what}, pattern {area_w:g}x{area_h:g} mm on {name} ({w:g}x{h:g} mm)"
+    return Sheet(w, h, name, f"tofcal {board.kind} {board.spec}", items, summary)
 
 
 def _dimension(items: list[Item], a: tuple[float, float], b: tuple[float, float], offset: float,

@@ -595,7 +595,7 @@ _BAND_ROWS = 24
 
 def _albedo(board: Board, bx: np.ndarray, by: np.ndarray, *, white: float, black: float,
             plate: float) -> np.ndarray:
-    if board.kind == "checkerboard":
+    if board.kind != "holes":  # printed boards: checkerboard, charuco, aprilgrid
         with np.errstate(invalid="ignore"):  # NaN coordinates (no hit) are masked by the caller
             return np.where(board.is_black(bx, by), black, white)
     return np.full(bx.shape, plate)
