@@ -165,7 +165,7 @@ def write_debug_images(ds, folder: Path, *, force: bool = False) -> list[Path]:
                 if d.camera == "depth" else read_image(d.image_path)
         except InputError:
             img = np.zeros((max(d.image_size[1], 240), max(d.image_size[0], 320)), np.uint8)
-        cols = ds.board.cols if d.found and d.n_points == ds.board.n_points else None
+        cols = ds.board.cols if d.found and d.n_points == ds.board.n_points and ds.board.kind == "checkerboard" else None
         pic = draw_detection(img, d, cols=cols)
         ok, buf = cv2.imencode(".png", pic)
         if not ok:

@@ -601,7 +601,8 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
                   radius: np.ndarray, *, sigma0: float = 1.0, iterations: int = 12,
                   passes: int = 2, robust: bool = True, spacing: np.ndarray | None = None,
                   steps: np.ndarray | None = None,
-                  invalid_value: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  invalid_value: float | None = None,
+                  pixel_weight=None, out: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel corners by fitting a blurred saddle to the original pixels.
 
     image : (h, w) grey, any dtype (read as float). points : (K, 2) initial corners, px.
@@ -619,6 +620,12 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
     window on the previous estimate; with ``robust`` the later passes down-weight outlier
     pixels (hot pixels, specular spots) with Cauchy weights on the previous residuals.
     Pixels equal to ``invalid_value`` (e.g. the saturated top code) get weight 0.
+    pixel_weight : optional callable ``(X, Y) -> W``, (K, P) pixel coordinates of every window
+        to (K, P) weights in [0, 1] that multiply the window's: a coded board (ChArUco,
+        AprilGrid) uses it to leave out the pixels that see markers, where the board is not
+        a saddle (tofcal.detect.charuco).
+    out : optional dict that receives ``amplitude`` (K,), the fitted saddle amplitude A of
+        the last pass (its sign says which diagonal of the corner is dark).
     Returns (points (K, 2), ok (K,) bool, sigma (K,) px). Where ok is False the input point
     is returned unchanged.
     """
@@ -661,6 +668,8 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
                                 np.exp(ls), r2, radius) * inside
         if invalid_value is not None:
             Wt = Wt * (I != invalid_value)
+        if pixel_weight is not None:
+            Wt = Wt * pixel_weight(X, Y)
         dx, dy = X - c[:, :1], Y - c[:, 1:]
         if robust and pass_ > 0:
             # Cauchy weights from the residuals of the previous fit, re-evaluated here
@@ -727,6 +736,8 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         rad = np.minimum(radius, np.maximum(rad, 5.0 * sig_now))
         if spacing is not None:
             rad = np.maximum(np.minimum(rad, np.asarray(spacing, float) - 2.5 * sig_now), 0.5 * radius)
+    if out is not None:
+        out["amplitude"] = P[:, 8].copy()
     return c, good, np.exp(ls)
 
 

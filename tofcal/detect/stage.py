@@ -1,7 +1,7 @@
 """The detection stage: every view of a capture set, in parallel, cached on disk.
 
 :func:`detect_set` runs the board detector on each (view, camera) image -- RGB and IR for a
-checkerboard; RGB, IR and depth for a hole board -- over a process pool, and returns a
+checkerboard, a ChArUco board or an AprilGrid; RGB, IR and depth for a hole board -- over a process pool, and returns a
 :class:`DetectionSet`. With ``cache=path`` the previous ``detections.json`` is read first:
 a detection whose image file still has the same sha256 (and was made with the same board
 and options) is reused, a changed or new image is detected again.
@@ -142,8 +142,8 @@ def _holes_detector(camera: str):
 def detect_array(data: np.ndarray, camera: str, board: Board, *, view: str = "",
                  options: dict[str, Any] | None = None, amplitude: np.ndarray | None = None,
                  image_path: str = "") -> Detection:
-    """The board in one decoded image: the checkerboard or hole-board detector the board
-    kind and camera call for (what the stage runs per file; capture-check reuses it).
+    """The board in one decoded image: the checkerboard, coded-board (charuco, aprilgrid:
+    tofcal.detect.charuco) or hole-board detector the board kind and camera call for (what the stage runs per file; capture-check reuses it).
 
     data : an image (rgb / ir) or a depth map in mm (depth, hole boards only).
     options : the stage options (upsample, fast_large, refine; see :func:`detect_set`).
@@ -151,6 +151,14 @@ def detect_array(data: np.ndarray, camera: str, board: Board, *, view: str = "",
     Raises InputError for a camera the board cannot be seen in (a checkerboard in depth).
     """
     options = options or {}
+    if board.coded:
+        if camera == "depth":
+            raise InputError(f"{image_path or 'depth'}: a {board.kind} board cannot be detected in depth")
+        from .charuco import detect_coded
+
+        return detect_coded(data, board, camera=camera, view=view, upsample=options.get("upsample"),
+                            fast_large=options.get("fast_large"), refine=options.get("refine", "saddle"),
+                            image_path=image_path)
     if board.kind == "checkerboard":
         if camera == "depth":
             raise InputError(f"{image_path or 'depth'}: a checkerboard cannot be detected in depth")
@@ -186,7 +194,7 @@ def detect_one(path: str, camera: str, view: str, board_spec: str, options: dict
         det.image_sha256 = sha256_file(path)
         if camera == "depth":
             if board.kind != "holes":
-                raise InputError(f"{path}: a checkerboard cannot be detected in depth")
+                raise InputError(f"{path}: a {board.kind} board cannot be detected in depth")
             data = read_depth(path, unit_mm=float(options.get("depth_unit_mm", 1.0)))
             amp, amp_sha = None, ""
             if amplitude_path:
@@ -233,7 +241,7 @@ def _stream_types(capture_set) -> dict[str, str]:
 
 def _tasks(capture_set, board: Board, cameras: Iterable[str] | None) -> list[tuple[str, str, str]]:
     types = _stream_types(capture_set)
-    allowed_kinds = ("rgb", "ir") if board.kind == "checkerboard" else CAMERAS
+    allowed_kinds = CAMERAS if board.kind == "holes" else ("rgb", "ir")
     streams = list(types) if cameras is None else list(cameras)
     for c in cameras or ():
         if c not in types:
