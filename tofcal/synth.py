@@ -62,6 +62,10 @@ class SynthConfig:
         the sensor reports ``DepthModel.measured_from_true(true)``.
     depth_kind : "z" (along the optical axis) or "radial" (from the optical centre).
     supersample, tof_supersample : sub-samples per pixel side (RGB, ToF).
+    partial_views : how many of the views (the last ones) show the board partly outside the
+        RGB image: a fraction ``partial_outside`` (default a quarter to a half) of the printed
+        pattern's area lies outside it (coded boards only: charuco, aprilgrid; the ToF camera
+        sees what it sees). truth.json lists each camera's visible point ids.
     The remaining knobs are the image-formation and noise models (docs/synth.md).
     """
 
@@ -82,6 +86,8 @@ class SynthConfig:
     depth_kind: str = "z"
     supersample: int = 4
     tof_supersample: int = 8
+    partial_views: int = 0
+    partial_outside: tuple[float, float] = (0.25, 0.5)
     # RGB image formation
     rgb_blur_px: float = 0.6
     rgb_vignetting: float = 0.3
@@ -129,6 +135,16 @@ class SynthConfig:
             object.__setattr__(self, "distance_mm", (near, far))
         if self.depth_scale <= 0:
             raise InputError(f"synth: depth scale must be positive, got {self.depth_scale}")
+        if not 0 <= int(self.partial_views) <= int(self.n_views):
+            raise InputError(f"synth: partial views must be between 0 and the {self.n_views} views, "
+                             f"got {self.partial_views}")
+        if self.partial_views and not Board.parse(self.board).coded:
+            raise InputError(f"synth: partial views need a coded board (charuco, aprilgrid): a "
+                             f"{Board.parse(self.board).kind} board must be seen whole")
+        lo, hi = (float(x) for x in self.partial_outside)
+        if not 0 < lo <= hi < 1:
+            raise InputError(f"synth: partial_outside must be 0 < lo <= hi < 1, got {lo}-{hi}")
+        object.__setattr__(self, "partial_outside", (lo, hi))
 
     @property
     def board_obj(self) -> Board:
@@ -289,6 +305,9 @@ class ViewPlan:
         along that line of sight (else from facing along the optical axis).
     Any other camera either sees the whole pattern or clearly misses it; a pose that leaves
     one in between is redrawn, so ``visible`` never hides a nearly complete board.
+    partial : cameras that must see the pattern partly: a fraction ``cfg.partial_outside``
+        of its area outside the image (coded boards); the board centre is then drawn over the
+        image and a fifth of its size around it, and the other cameras see what they see.
     """
 
     anchor: str
@@ -298,6 +317,7 @@ class ViewPlan:
     role: str = "all"
     off_axis_deg: tuple[float, float] | None = None
     face_camera: bool = False
+    partial: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -317,6 +337,43 @@ class RigPose:
     incidence_deg: float
     visible: tuple[str, ...]
     role: str = "all"
+
+
+def _outside_fraction(area_cam: np.ndarray, camera: CameraModel, r_max: float) -> float:
+    """Fraction of the (M, 3) camera-frame pattern samples that the image does not show."""
+    from .geometry import project_points
+
+    ok = area_cam[:, 2] > 1.0
+    ok &= np.linalg.norm(area_cam[:, :2] / np.where(ok, area_cam[:, 2], 1.0)[:, None], axis=1) <= r_max
+    px = project_points(area_cam, camera)
+    w, h = camera.image_size
+    ok &= (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
+    return 1.0 - float(ok.mean())
+
+
+def _area_samples(board: Board, n: int = 16) -> np.ndarray:
+    """(n*n, 3) points evenly over the printed pattern."""
+    o = board.pattern_outline_mm()
+    f = (np.arange(n) + 0.5) / n
+    x = o[0, 0] + f * (o[1, 0] - o[0, 0])
+    y = o[0, 1] + f * (o[2, 1] - o[0, 1])
+    X, Y = np.meshgrid(x, y)
+    return np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+
+
+def visible_ids(points_cam: np.ndarray, camera: CameraModel, *, r_max: float | None = None) -> np.ndarray:
+    """Ids of the (N, 3) camera-frame board points the image shows (in front, inside the
+    field, projected inside [-0.5, size - 0.5])."""
+    from .geometry import project_points
+
+    r_max = _max_field_radius(camera) if r_max is None else r_max
+    z = points_cam[:, 2]
+    ok = z > 1.0
+    ok &= np.linalg.norm(points_cam[:, :2] / np.where(ok, z, 1.0)[:, None], axis=1) <= r_max
+    px = project_points(points_cam, camera)
+    w, h = camera.image_size
+    ok &= (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
+    return np.flatnonzero(ok)
 
 
 _MISS_PX = 1.0  # an inner corner this far outside the image edge: no detector finds the whole board
@@ -367,6 +424,7 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
     z_wall = wall_distance_mm(cfg)
     rng = np.random.default_rng([cfg.seed, 1])
     outline = _outline_samples(board)
+    area = _area_samples(board)
     inner = board.object_points()
     plate = board.outline_mm()
     centre = np.array([*board.centre_mm, 0.0])
@@ -401,7 +459,11 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
         phi = rng.uniform(0.0, 2 * np.pi)
         roll = rng.uniform(-cfg.max_roll_deg, cfg.max_roll_deg)
         w, h = anchor.model.image_size
-        if plan.off_axis_deg is not None:
+        if plan.partial:
+            u = rng.uniform(-0.2, 1.2) * (w - 1)
+            v = rng.uniform(-0.2, 1.2) * (h - 1)
+            ray = np.append(undistort_pixels(np.array([[u, v]]), anchor.model)[0], 1.0)
+        elif plan.off_axis_deg is not None:
             th, az = np.radians(rng.uniform(*plan.off_axis_deg)), rng.uniform(0.0, 2 * np.pi)
             ray = np.array([np.tan(th) * np.cos(az), np.tan(th) * np.sin(az), 1.0])
         else:
@@ -438,6 +500,19 @@ def sample_rig_poses(cfg: SynthConfig, cameras: dict[str, RigCamera], plans: lis
         for name, cam in cameras.items():
             ref = cam.is_reference_frame
             pts = pts_ref if ref else transform(*to_cam[name], pts_ref)
+            if plan.partial:
+                plate_cam = plate_ref if ref else transform(*to_cam[name], plate_ref)
+                if name in plan.partial:
+                    area_cam = transform(R_ref, t_ref, area) if ref else \
+                        transform(*to_cam[name], transform(R_ref, t_ref, area))
+                    lo, hi = cfg.partial_outside
+                    if not lo <= _outside_fraction(area_cam, cam.model, r_max[name]) <= hi:
+                        ok = False
+                        break
+                if np.any(plate_cam[:, 2] <= 1.0):
+                    ok = False
+                    break
+                continue
             if name in plan.must_see:
                 state = "full" if _visible(pts, cam.model, r_max[name], cfg.border_margin_px) else "edge"
             else:
@@ -473,12 +548,15 @@ def sample_poses(cfg: SynthConfig, rig: Rig, *, max_tries: int = 20000) -> list[
     Distance uniform over :func:`distance_range_mm`, tilt uniform in [0, max_tilt] about a
     uniformly random in-plane axis, roll uniform in [-max_roll, max_roll]; the board-centre
     image position is stratified over a 3x3 grid of RGB image cells so the set covers the
-    image. Poses that put any point of the printed pattern within ``border_margin_px`` of
+    image; the last ``cfg.partial_views`` views show the board partly outside the RGB image
+    (:class:`ViewPlan` ``partial``). Poses that put any point of the printed pattern within ``border_margin_px`` of
     a border of either image, behind a camera, or beyond the grazing limit are redrawn.
     This is :func:`sample_rig_poses` with both cameras in every view, anchored at the RGB
     camera.
     """
-    plans = [ViewPlan("rgb", ("rgb", "tof"))] * cfg.n_views
+    n_part = int(cfg.partial_views)
+    plans = [ViewPlan("rgb", ("rgb", "tof"))] * (cfg.n_views - n_part) \
+        + [ViewPlan("rgb", (), stratified=False, partial=("rgb",), role="partial")] * n_part
     return [Pose(p.R_ref_board, p.t_ref_board_mm, p.distance_mm, p.tilt_deg, p.roll_deg, p.incidence_deg)
             for p in sample_rig_poses(cfg, pair_cameras(rig), plans, max_tries=max_tries)]
 
@@ -893,8 +971,14 @@ def truth_dict(cfg: SynthConfig, rig: Rig, poses: list[Pose]) -> dict[str, Any]:
     R_tof_rgb, t_tof_rgb = invert(rig.R_rgb_tof, rig.t_rgb_tof_mm)
     obj = board.object_points()
     views = []
+    n_full = cfg.n_views - int(cfg.partial_views)
     for i, p in enumerate(poses):
         R_tof_board, t_tof_board = compose(R_tof_rgb, t_tof_rgb, p.R_rgb_board, p.t_rgb_board_mm)
+        extra: dict[str, Any] = {}
+        if board.coded:  # the points each image shows (a coded board may be seen in part)
+            extra = {"partial": i >= n_full,
+                     "rgb_visible_ids": visible_ids(obj @ p.R_rgb_board.T + p.t_rgb_board_mm, rig.rgb).tolist(),
+                     "tof_visible_ids": visible_ids(obj @ R_tof_board.T + t_tof_board, rig.tof).tolist()}
         views.append({
             "view": f"{i:04d}",
             "R_rgb_board": p.R_rgb_board.tolist(),
@@ -905,6 +989,7 @@ def truth_dict(cfg: SynthConfig, rig: Rig, poses: list[Pose]) -> dict[str, Any]:
             "tilt_deg": p.tilt_deg,
             "roll_deg": p.roll_deg,
             "incidence_deg": p.incidence_deg,
+            **extra,
         })
     d["views"] = views
     synth = cfg.to_dict()

@@ -33,8 +33,11 @@ def register(app: typer.Typer) -> None:
         out_dir: Path = typer.Argument(..., metavar="OUT", help="Folder to write the capture set into (must be empty)."),
         rig: str = typer.Option("pair", "--rig", help="Rig: pair (RGB + ToF), robot (left, right colour + ToF) "
                                 "or phone (main, fisheye ultra-wide, ToF)."),
-        board: str = typer.Option("checkerboard:9x6:40", "--board", help="Board spec, e.g. checkerboard:9x6:40 "
-                                  "or holes:8x8:70:40:800x600."),
+        board: str = typer.Option("checkerboard:9x6:40", "--board", help="Board spec, e.g. checkerboard:9x6:40, "
+                                  "holes:8x8:70:40:800x600, charuco:8x6:40:30:DICT_5X5_100 or aprilgrid:6x6:40:0.3."),
+        partial: int = typer.Option(None, "--partial-views", help="pair only: how many of the views (the last) show "
+                                    "the board a quarter to a half outside the RGB image (coded boards: charuco, "
+                                    "aprilgrid; default: a quarter of the views for a coded board, 0 otherwise)."),
         views: int = typer.Option(20, "--views", help="Number of views."),
         seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same bytes)."),
         tof_size: str = typer.Option(None, "--tof-size", help="pair only: ToF image size WxH, default 320x240 "
@@ -76,16 +79,29 @@ def register(app: typer.Typer) -> None:
         elif scale != 1.0:
             raise UsageError("--scale: robot and phone only; the pair's sizes are --rgb-size and --tof-size")
         sz = {k: parse_size(v if v is not None else _PAIR_SIZES[k], k) for k, v in sizes.items()}
+        from ..board import Board
+
+        coded = Board.parse(board).coded
+        if partial is not None and rig != "pair":
+            raise UsageError("--partial-views: pair only")
+        if partial is None:
+            partial = views // 4 if coded and rig == "pair" and not scene else 0
+        if partial and not coded:
+            raise UsageError(f"--partial-views: a {Board.parse(board).kind} board must be seen whole; partial "
+                             "views need a coded board (charuco, aprilgrid)")
+        if partial and scene:
+            raise UsageError("--partial-views: boards only, not with --scene")
         cfg = RigSynthConfig(rig=rig, scale=scale, synth=SynthConfig(
             board=board, n_views=views, seed=seed, rgb_size=sz["--rgb-size"], tof_size=sz["--tof-size"],
-            noise=not no_noise, depth_kind=depth_kind, border_margin_px=border_margin))
+            noise=not no_noise, depth_kind=depth_kind, border_margin_px=border_margin, partial_views=partial))
         scfg = cfg.synth
         check_out_dir(out_dir, force=force)
         cameras, reference = cfg.cameras()
         what = ", ".join(f"{n} {c.model.width}x{c.model.height}" for n, c in cameras.items())
         subject = "scenes" if scene else f"of {scfg.board_obj.spec}"
         info(f"synth: {rig} rig, {scfg.n_views} views {subject}, {what}, seed {scfg.seed}"
-             f"{'' if scfg.noise else ', no noise'}")
+             f"{'' if scfg.noise else ', no noise'}"
+             + (f", {scfg.partial_views} partial views" if scfg.partial_views else ""))
         t0, c0 = time.perf_counter(), time.process_time()
         with progress() as bar:
             task = bar.add_task("rendering", total=scfg.n_views)
