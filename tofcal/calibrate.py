@@ -493,7 +493,7 @@ def pitch_matched_rgb(cs: CaptureSet, brd: Board, views: list, rgb_size, tof_siz
     resized to the ToF pixel pitch (tofcal.pitch), detected exactly as the IR is, mapped back
     to full-resolution px; returns a one-line note."""
     from .capture import read_image
-    from .detect.checkerboard import detect_checkerboard
+    from .detect.stage import detect_array
     from .pitch import match_pitch
     from .solve.single import calibrate_single
 
@@ -519,7 +519,7 @@ def pitch_matched_rgb(cs: CaptureSet, brd: Board, views: list, rgb_size, tof_siz
         if paths.get(v.view) is None:
             continue
         img, pm = match_pitch(read_image(paths[v.view]), rgb_camera=rgb_cam, tof_camera=tof_cam)
-        det = detect_checkerboard(img, brd, camera="ir", view=v.view)
+        det = detect_array(img, "ir", brd, view=v.view)
         if det.found:
             v.rgb_ids, v.rgb_px = det.ids, pm.full_from_matched(det.points_px)
             n_found += 1

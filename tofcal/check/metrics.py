@@ -70,7 +70,8 @@ def board_region_mask(det: Detection, board: Board, image_size: tuple[int, int])
     H = board_homography(det, board)
     if H is not None:
         obj = board.object_points()[det.ids, :2]
-        m = board.pitch_mm if board.kind == "checkerboard" else board.hole_diameter_mm / 2.0
+        m = {"checkerboard": board.pitch_mm, "charuco": board.pitch_mm,
+             "aprilgrid": board.spacing * board.pitch_mm}.get(board.kind, board.hole_diameter_mm / 2.0)
         # expand the hull of the detected board points by m in the board plane
         hull_b = cv2.convexHull(obj.astype(np.float32)).reshape(-1, 2).astype(float)
         ext = []
@@ -376,7 +377,20 @@ def board_pose(det: Detection, board: Board, camera: CameraModel) -> dict[str, A
 
 
 def outer_corners(det: Detection, board: Board) -> np.ndarray | None:
-    """(4, 2) px of the grid's corner points (ids 0, cols-1, N-1, N-cols), or None."""
+    """(4, 2) px of the grid's corner points (ids 0, cols-1, N-1, N-cols), or None.
+
+    Coded boards (charuco, aprilgrid; any part of them may be seen): the detected points
+    nearest the top-left, top-right, bottom-right and bottom-left of what was detected (in
+    the board frame), so a partial view has its own outline; None with fewer than 4 points."""
+    if board.coded:
+        if not det.found or det.n_points < 4:
+            return None
+        xy = board.object_points()[det.ids, :2]
+        x, y = xy[:, 0], xy[:, 1]
+        pick = [int(np.argmin(x + y)), int(np.argmax(x - y)), int(np.argmax(x + y)), int(np.argmax(y - x))]
+        if len(set(pick)) < 4:
+            return None
+        return det.points_px[pick]
     want = [0, board.cols - 1, board.n_points - 1, board.n_points - board.cols]
     pos = {int(k): i for i, k in enumerate(det.ids)}
     if not all(k in pos for k in want):

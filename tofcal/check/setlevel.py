@@ -336,10 +336,14 @@ def summarize(rows: list[ViewCheck], *, cameras: tuple[str, ...], board_kind: st
         say("WARN", "loading", p)
     # --- coverage and ROS ranges per camera -----------------------------------------------
     out["coverage"], out["ros"] = {}, {}
+    # a coded board's view is used by each camera that found it (a partial view seen by one
+    # camera only still adds its points: calibrate_rig uses it), so its coverage counts them
+    coded = board_kind in ("charuco", "aprilgrid")
     for cam in ("rgb", "ir"):
         if cam not in cameras or cam not in common:
             continue
-        dets = [r.detections[cam] for r in use if cam in r.detections and r.detections[cam].found]
+        cov_rows = [r for r in rows if not r.has("size_mismatch")] if coded else use
+        dets = [r.detections[cam] for r in cov_rows if cam in r.detections and r.detections[cam].found]
         params = [r.figures["ros"][cam] for r in use if r.figures.get("ros", {}).get(cam)]
         cov, ros = _coverage(dets, common[cam], params, th, say, label=CAMERA_LABEL[cam], suffix=cam)
         out["coverage"][cam] = cov

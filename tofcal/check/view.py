@@ -80,8 +80,8 @@ class ViewCheck:
 def detect_board(img: np.ndarray, board: Board, *, camera: str, view: str) -> Detection:
     """Board detection in one image: the detection stage's dispatch
     (:func:`tofcal.detect.stage.detect_array`) with its default options."""
-    if board.kind == "checkerboard" and camera == "depth":
-        return Detection(view, camera, False, image_size_of(img), error="checkerboards are not seen in depth")
+    if board.kind != "holes" and camera == "depth":
+        return Detection(view, camera, False, image_size_of(img), error=f"a {board.kind} board is not seen in depth")
     from ..detect.stage import detect_array
 
     return detect_array(img, camera, board, view=view)

@@ -66,6 +66,36 @@ def _fill(mask: np.ndarray, poly_px: np.ndarray, value: int) -> None:
     cv2.fillPoly(mask, [pts], value, lineType=cv2.LINE_8, shift=shift)
 
 
+_RAYS: dict[tuple, np.ndarray] = {}
+
+
+def _pixel_rays(camera: CameraModel) -> np.ndarray:
+    """(h, w, 2) normalized undistorted coordinates of every pixel centre (cached per camera)."""
+    from ..geometry import undistort_pixels
+
+    key = (camera.image_size, camera.fx, camera.fy, camera.cx, camera.cy, tuple(camera.dist), camera.lens_model)
+    if key not in _RAYS:
+        w, h = camera.image_size
+        u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+        xy = undistort_pixels(np.column_stack([u.ravel(), v.ravel()]), camera)
+        if len(_RAYS) >= 4:
+            _RAYS.pop(next(iter(_RAYS)))
+        _RAYS[key] = xy.reshape(h, w, 2)
+    return _RAYS[key]
+
+
+def _plate_by_rays(board: Board, camera: CameraModel, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(h, w) uint8: 1 where the pixel centre's ray meets the plate in front of the camera."""
+    xy = _pixel_rays(camera)
+    n = R[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        s = (n @ t) / (n[0] * xy[..., 0] + n[1] * xy[..., 1] + n[2])
+        P = np.stack([s * xy[..., 0], s * xy[..., 1], s], axis=-1) - t
+        b = P @ R  # board coordinates: R^T (X - t)
+        hit = (s > 0) & np.isfinite(s) & board.on_plate(b[..., 0], b[..., 1])
+    return hit.astype(np.uint8)
+
+
 def board_region_mask(board: Board, camera: CameraModel, R_cam_board: np.ndarray,
                       t_cam_board_mm: np.ndarray, *, erode_px: float = 2.0,
                       hole_margin_px: float = 1.5) -> np.ndarray:
@@ -81,7 +111,14 @@ def board_region_mask(board: Board, camera: CameraModel, R_cam_board: np.ndarray
     outline = transform(R_cam_board, t_cam_board_mm, _densify(board.outline_mm(), 32))
     if np.any(outline[:, 2] <= 1.0):
         return mask.astype(bool)  # plate crosses the camera plane: no trustworthy region
-    _fill(mask, project_points(outline, camera), 1)
+    poly = project_points(outline, camera)
+    if np.all((poly >= -0.5) & (poly <= np.array([w - 0.5, h - 0.5]))):
+        _fill(mask, poly, 1)
+    else:
+        # the plate leaves the image (a partial view): projected far outside the field the
+        # outline can fold back under the distortion, so the region is found per pixel,
+        # each pixel's ray meeting the plate (the same test the renderer makes)
+        mask = _plate_by_rays(board, camera, R_cam_board, t_cam_board_mm)
     r = int(np.ceil(erode_px))
     if r > 0:
         mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))

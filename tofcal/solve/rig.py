@@ -344,8 +344,12 @@ def reconcile_order(views: list[RigView], board: Board, cam_a: str, model_a: Cam
     the same in every view: a turned labelling adds a half turn about the board normal,
     which points elsewhere in every view. The labelling of each view that agrees best with
     the most consistent reference is kept (a minority or a majority of turned views alike).
-    Returns one warning per relabelled view; ``views`` change in place.
+    Returns one warning per relabelled view; ``views`` change in place. Coded boards
+    (ChArUco, AprilGrid) are left alone: their ids come from the markers, the same physical
+    corners in every camera, and any relabelling would break them.
     """
+    if board.coded:
+        return []
     label_a, label_b = label_a or cam_a, label_b or cam_b
     cols, rows = board.cols, board.rows
     obj = board.object_points()
