@@ -42,13 +42,13 @@ from ..errors import InputError
 MIN_POINTS = 6                 # points a view needs to constrain a pose (a PnP of a plane)
 MIN_SPREAD_FRAC = 0.5          # ... spread across the board: 2nd singular value >= this x pitch
 LOCAL_RADIUS = 2.6             # markers within this many marker pitches predict a corner / marker
-MARKER_TOL = 0.12              # a marker corner this far (x its side) from the local prediction is wrong
+MARKER_TOL = 0.2               # a marker centre this far (x its side) from the local prediction is wrong
 CORNER_TOL = 0.25              # a board corner this far (x the square / tag side) from its prediction is dropped
 MIN_SADDLE_PX = 2.5            # saddle refinement needs a valid box at least this wide (half-side, px)
 SADDLE_MAX_MOVE = 0.5          # ... and may move a corner at most this x the half-side
 
 
-MIN_CELL_PX = 1.2   # markers whose cells are smaller than this (original px) are not searched
+MIN_CELL_PX = 0.8   # markers whose cells are smaller than this (original px) are not searched
 
 
 def _aruco_detector(board: Board, camera: str = "rgb", *, scale: float = 1.0, side_px: int = 640):
@@ -112,52 +112,66 @@ def _local_fit(centre_mm: np.ndarray, mk_centres: np.ndarray, mk_mm: np.ndarray,
     near = [k for k in order if d[k] <= LOCAL_RADIUS * pitch_mm]
     if len(near) < min_markers:
         near = [k for k in order[:min_markers] if np.isfinite(d[k])]
-    if len(near) < min(min_markers, 1) or not near:
+    if not near:
         return None
-    return _homography(mk_mm[near].reshape(-1, 2), mk_px[near].reshape(-1, 2))
+    src, dst = mk_mm[near].reshape(-1, 2), mk_px[near].reshape(-1, 2)
+    if len(near) == 1:
+        # one marker: an affine map (a homography from 4 points extrapolates its corner
+        # noise several-fold to the next marker)
+        A = np.column_stack([src, np.ones(len(src))])
+        M, *_ = np.linalg.lstsq(A, dst, rcond=None)
+        return np.vstack([M.T, [0.0, 0.0, 1.0]])
+    return _homography(src, dst)
 
 
 def consistent_markers(board: Board, ids: np.ndarray, corners_px: np.ndarray) -> tuple[np.ndarray, int]:
     """Which detected markers agree with the board layout: (keep (M,) bool, n_rejected).
 
-    A marker id the board has, seen once, whose four corners lie within MARKER_TOL x its side
-    of the positions the homography of the other markers near it (LOCAL_RADIUS marker
-    pitches on the board) predicts. An id seen more than once keeps only the copy that
-    agrees. With a single marker nothing can be checked: it is rejected (it alone cannot
-    make a pose either). Two markers check each other only (both kept when they agree).
+    Only ids the board has count (the caller filters). Each marker is predicted from the
+    others near it on the board (LOCAL_RADIUS marker pitches; a homography from two or more
+    markers, an affine map from one) and must lie where the layout puts it: its centre
+    within MARKER_TOL x its side (+ 0.5 px), its corners within half a side (a turned or
+    mirrored copy fails), its size within 35 %. The worst failing marker is dropped and the
+    rest judged again, until every kept one agrees with the kept others; an id seen twice
+    keeps the copy that agrees. A single marker cannot be checked: it is rejected (it
+    alone cannot make a pose either). A wrong, foreign or duplicated id never makes a corner.
     """
     M = len(ids)
     if M == 0:
         return np.zeros(0, bool), 0
+    if M == 1:
+        return np.zeros(1, bool), 1
     lay_ids, lay_mm, _ = marker_layout(board)
     index = {int(i): k for k, i in enumerate(lay_ids)}
     mm = np.stack([lay_mm[index[int(i)]] for i in ids])
     centres = mm.mean(axis=1)
     side = np.linalg.norm(np.roll(corners_px, -1, axis=1) - corners_px, axis=2).mean(axis=1)
     pitch = _marker_pitch_mm(board)
-    keep = np.zeros(M, bool)
-    if M == 1:
-        return keep, 1
-    # iterate: a marker judged by the currently kept others (start: all)
-    cand = np.ones(M, bool)
-    for _ in range(3):
-        new = np.zeros(M, bool)
-        for k in range(M):
-            others = np.flatnonzero(cand & (np.arange(M) != k) & (ids != ids[k]))
-            if len(others) == 0:
-                continue
-            H = _local_fit(centres[k], centres[others], mm[others], corners_px[others], pitch)
-            if H is None:
-                continue
-            err = np.linalg.norm(_apply(H, mm[k]) - corners_px[k], axis=1).max()
-            new[k] = err <= MARKER_TOL * side[k] + 0.5
-        if np.array_equal(new, cand):
+    keep = np.ones(M, bool)
+
+    def badness(k: int) -> float:
+        others = np.flatnonzero(keep & (np.arange(M) != k) & (ids != ids[k]))
+        if len(others) == 0:
+            return np.inf
+        H = _local_fit(centres[k], centres[others], mm[others], corners_px[others], pitch)
+        if H is None:
+            return np.inf
+        pred = _apply(H, mm[k])
+        c_err = np.linalg.norm(pred.mean(axis=0) - corners_px[k].mean(axis=0))
+        k_err = np.linalg.norm(pred - corners_px[k], axis=1).max()
+        s_pred = np.linalg.norm(np.roll(pred, -1, axis=0) - pred, axis=1).mean()
+        size = abs(np.log(max(side[k], 1e-9) / max(s_pred, 1e-9)))
+        return float(max(c_err / (MARKER_TOL * side[k] + 0.5), k_err / (0.5 * side[k] + 0.5), size / 0.35))
+
+    while keep.sum() >= 2:
+        bad = np.array([badness(k) if keep[k] else -np.inf for k in range(M)])
+        worst = int(np.argmax(bad))
+        if bad[worst] <= 1.0:
             break
-        cand = new
-        if cand.sum() < 2:
-            break
-    keep = cand
-    # an id seen twice: the copy that agrees (both agree: the first, impossible in practice)
+        keep[worst] = False
+    if keep.sum() < 2:
+        keep[:] = False
+    # an id seen twice that both agree (impossible in practice): the first
     for i in np.unique(ids[keep]):
         dup = np.flatnonzero(keep & (ids == i))
         keep[dup[1:]] = False
