@@ -71,10 +71,11 @@ def _canonical_dict(name: str) -> str:
     import cv2
 
     want = _dictionary_id(name)
-    for n in dir(cv2.aruco):
-        if n.startswith("DICT_") and n.upper() == name.upper() and getattr(cv2.aruco, n) == want:
-            return n
-    return name.upper()
+    names = [n for n in dir(cv2.aruco) if n.startswith("DICT_") and n.upper() == name.upper()
+             and getattr(cv2.aruco, n) == want]
+    # OpenCV's documented spelling: DICT_APRILTAG_36h11 (some builds also have an upper-case alias)
+    names.sort(key=lambda n: (n == n.upper(), n))
+    return names[0] if names else name.upper()
 
 
 @dataclass(frozen=True)

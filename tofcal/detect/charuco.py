@@ -48,6 +48,7 @@ MIN_SADDLE_PX = 2.5            # saddle refinement needs a valid box at least th
 SADDLE_MAX_MOVE = 0.5          # ... and may move a corner at most this x the half-side
 
 
+IR_SMOOTH_PX = 1.2  # IR marker search: Gaussian pre-smoothing, original px (see detect_coded)
 MIN_CELL_PX = 0.8   # markers whose cells are smaller than this (original px) are not searched
 
 
@@ -383,11 +384,12 @@ def detect_coded(image: np.ndarray, board: Board, *, camera: str = "rgb", view: 
     for _, prep, f in grid_attempts(w, h, camera, upsample, fast_large, half_first=(refine == "saddle")):
         if (prep, f) not in attempts:
             attempts.append((prep, f))
-    if board.kind == "aprilgrid":
-        # Kalibr's corner squares touch the tags at their corners, and a thresholded tag and
-        # its corner squares become one contour; a 3x3 max filter (white grows by a pixel of
-        # the searched image) parts them. Tried on the first two attempts.
-        attempts = [x for a in attempts[:2] for x in (a, (a[0] + "+open", a[1]))] + attempts[2:]
+    if camera == "ir":
+        # ToF IR is noisy: upsampled, its shot noise makes speckles that the marker
+        # thresholding joins to the marker outlines (no quadrilateral is found); a Gaussian
+        # of IR_SMOOTH_PX original px first. Measured on 320x240 synth IR, an AprilGrid 3x2
+        # view: 6 of 6 tags against 1 of 6 (3x, sigma 1.2 px). Both versions are searched.
+        attempts = [x for a in attempts for x in (a, (a[0] + "+smooth", a[1]))]
     n_all = board.n_markers
     prepared: dict[str, np.ndarray] = {"stretch": g8}
     best = None
@@ -397,8 +399,8 @@ def detect_coded(image: np.ndarray, board: Board, *, camera: str = "rgb", view: 
         if base not in prepared:
             prepared[base] = local_contrast(g8, _lcn_sigma(h, base))
         img = _resample(prepared[base], f)
-        if prep.endswith("+open"):
-            img = cv2.dilate(img, np.ones((3, 3), np.uint8))
+        if prep.endswith("+smooth"):
+            img = cv2.GaussianBlur(img, (0, 0), IR_SMOOTH_PX * f)
         aruco = _aruco_detector(board, camera, scale=f, side_px=max(img.shape))
         ids, corners = _markers(aruco, img, board)
         if len(ids) == 0:
@@ -432,8 +434,6 @@ def detect_coded(image: np.ndarray, board: Board, *, camera: str = "rgb", view: 
     ids, c_orig = ids_u, c_u
     fx, fy = _scale_of(g8, img)
     corners = np.stack([(c_orig[..., 0] + 0.5) * fx - 0.5, (c_orig[..., 1] + 0.5) * fy - 0.5], axis=-1)
-    if prep.endswith("+open"):
-        img = _resample(prepared[prep.split("+")[0]], f)
     lay_ids, lay_mm, _ = marker_layout(board)
     index = {int(i): k for k, i in enumerate(lay_ids)}
     mk_mm = np.stack([lay_mm[index[int(i)]] for i in ids])
