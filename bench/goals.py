@@ -1,4 +1,4 @@
-"""The goals of issues 3, 4, 7, 12, 13 and 15, each checked against the numbers of one run.
+"""The goals of issues 3, 4, 7, 12, 13, 15 and 18, each checked against the numbers of one run.
 
 :func:`evaluate` returns one row per goal: what it asks, the issue, the measured value,
 the target and pass / fail (None = not measured in this run, with the reason). Nothing
@@ -165,6 +165,7 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      note=f"one decoded RGB image is {held.get('rgb_image_u8', 0):.1f} MiB" if held else ""))
     rows += rig_goals(results)
     rows += depth_goals(results)
+    rows += coded_goals(results)
     return rows
 
 
@@ -227,6 +228,39 @@ def depth_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                                                     if v is not None else "")))
     rows.append(_row("fuse: guided (default) coverage of the colour image", "13", _mean(gd.get("coverage")),
                      ">= 99 %", lambda x: x >= 0.99, fmt="{:.1%}", note=note))
+    return rows
+
+
+# --- issue 18: coded boards, partial views ---------------------------------------------------------
+
+def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 18: per board kind and camera size, tofcal finds the board in at least as many
+    views as OpenCV's detector alone and is at least as accurate on the corners both find;
+    partial views lower the image-corner projection error."""
+    cd = results.get("coded") or {}
+    rows: list[dict[str, Any]] = []
+    for r in cd.get("detection", []):
+        t, o = r["methods"]["tofcal"], r["methods"]["opencv"]
+        where = f"{r['kind']} {r['camera'].upper()} {r['size'][0]}x{r['size'][1]}"
+        note = f"{r['board']}, {r['n_views']} views, OpenCV {o['found']}/{r['n_views']}"
+        neither = t["found"] == 0 and o["found"] == 0  # nothing to compare: not a pass
+        rows.append(_row(f"{where}: tofcal views found - OpenCV's", "18",
+                         None if neither else float(t["found"] - o["found"]), ">= 0",
+                         lambda x: x >= 0, fmt="{:+.0f}",
+                         note=note + (", neither found the board" if neither else f", tofcal {t['found']}")))
+        tc, oc = t["error_common"]["median_px"], o["error_common"]["median_px"]
+        rows.append(_row(f"{where}: tofcal / OpenCV median corner error (common corners)", "18",
+                         ratio(tc, oc) if tc is not None and oc else None, "<= 1", lambda x: x <= 1.0,
+                         fmt="{:.2f}", note=f"tofcal {_fmt(tc)} px, OpenCV {_fmt(oc)} px"
+                         if tc is not None else "no corner found by both"))
+    pv = (cd.get("partial") or {}).get("sets", {})
+    w, p = pv.get("whole", {}), pv.get("partial", {})
+    for cam in ("rgb", "tof"):
+        a = w.get("cameras", {}).get(cam, {}).get("corner_rms_px") if w.get("ok") else None
+        b = p.get("cameras", {}).get(cam, {}).get("corner_rms_px") if p.get("ok") else None
+        rows.append(_row(f"partial views: {cam} image-corner projection error, partial / whole-only", "18",
+                         ratio(b, a) if a and b is not None else None, "< 1", lambda x: x < 1.0, fmt="{:.2f}",
+                         note=f"whole-only {_fmt(a)} px, with partial views {_fmt(b)} px" if a else "not run"))
     return rows
 
 

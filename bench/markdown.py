@@ -92,6 +92,8 @@ def render(results: dict[str, Any]) -> str:
         L += _rig(results, goals)
     if results.get("depth"):
         L += _depth(results, goals)
+    if results.get("coded"):
+        L += _coded(results["coded"])
     if results.get("realdata"):
         L += _realdata(results["realdata"])
     return "\n".join(L).rstrip() + "\n"
@@ -439,6 +441,44 @@ def _rig(results: dict[str, Any], goals: list[dict[str, Any]]) -> list[str]:
         L += _table(["goal", "measured", "target", "verdict", "note"],
                     [[g["goal"], g["measured_text"], g["target"], _verdict(g["pass"]), g["note"]] for g in rg_goals])
     return L
+
+
+def _coded(cd: dict[str, Any]) -> list[str]:
+    """Issue 18: coded-board detection against OpenCV alone, and what partial views buy."""
+    L = ["## Coded boards and partial views (issue 18, bench/coded.py)", "",
+         "Detection on synthetic renders (tofcal.synth; IR: dark 16-bit ToF amplitude, black = half "
+         "the white, shot noise): views found (>= 6 points), points, corner error against the "
+         "renderer's truth (median / p95 px), and on the corners both found.", ""]
+    rows = []
+    for r in cd.get("detection", []):
+        t, o = r["methods"]["tofcal"], r["methods"]["opencv"]
+        rows.append([r["board"], r["camera"], f"{r['size'][0]}x{r['size'][1]}",
+                     f"{t['found']}/{r['n_views']} ({t['points']})", f"{o['found']}/{r['n_views']} ({o['points']})",
+                     f"{_f(t['error']['median_px'])} / {_f(t['error']['p95_px'])}",
+                     f"{_f(o['error']['median_px'])} / {_f(o['error']['p95_px'])}",
+                     f"{_f(t['error_common']['median_px'])} vs {_f(o['error_common']['median_px'])}",
+                     _f(r["time_s"]["median"])])
+    L += _table(["board", "camera", "size", "tofcal found (points)", "OpenCV found (points)", "tofcal px",
+                 "OpenCV px", "common corners: tofcal vs OpenCV", "tofcal s/image"], rows)
+    pv = cd.get("partial")
+    if pv:
+        sp = pv["spec"]
+        L += ["", f"What partial views buy: {sp['board']}, {sp['n_views']} views; whole-board views only against "
+              f"{sp['n_partial']} of them partial (a quarter to a half outside the RGB image), same seed, the other "
+              "views identical. Projection difference of the true rays to the truth, px RMS: image corners "
+              "(outer 15 % x 15 %) and the whole image (intrinsics + distortion).", ""]
+        rows = []
+        for name, s in pv["sets"].items():
+            if not s.get("ok"):
+                rows.append([name, "failed: " + s.get("error", "")[:80], "", "", "", "", ""])
+                continue
+            for cam, c in s["cameras"].items():
+                rows.append([name, cam, f"{c['views_found']} ({c['points']})", _f(c["corner_rms_px"]),
+                             _f(c["image_rms_px"]), _f(c["k1_err"]),
+                             f"{s['t_err_mm']:.3f} mm / {s['r_err_deg']:.4f} deg"])
+        L += _table(["set", "camera", "views found (points)", "corner px", "image px", "k1 error",
+                     "ToF->RGB error"], rows)
+    return L + [""]
 
 
 def _pct(x: Any, fmt: str = "{:.2%}") -> str:

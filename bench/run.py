@@ -7,7 +7,8 @@ Everything in the output files comes from this run: accuracy against ground trut
 synthetic rigs for tofcal, the OpenCV-only pipeline and mrcal on the same inputs;
 efficiency against the Jacobian-predicted errors; detection rate, corner error and speed;
 wall time per stage; peak memory; the real image sets; the N-camera rigs against
-cv2.calibrateMultiview and mrcal (bench/rig.py). bench/README.md explains each figure.
+cv2.calibrateMultiview and mrcal (bench/rig.py); the coded boards and partial views of issue
+18 (bench/coded.py). bench/README.md explains each figure.
 Synthetic sets are cached in bench/out/sets/ (re-runs skip the rendering); the detection
 stage is run and timed every time.
 """
@@ -51,6 +52,13 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0, 1, 2], "n_views": 6, "tof_size": (320, 240), "rgb_size": (640, 480)},
                   "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
                   "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
+        # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
+        # what partial views buy on the pair (16 views, 6 of them partial in the second set)
+        "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
+                             "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 10, "seed": 0,
+                  "rgb_sizes": [(1280, 960)], "ir_sizes": [(320, 240), (160, 120)],
+                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 16, "n_partial": 6, "seed": 0,
+                              "rgb_size": (1280, 960), "tof_size": (320, 240)}},
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -65,6 +73,11 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0], "n_views": 2, "tof_size": (160, 120), "rgb_size": (320, 240)},
                   "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
                   "speed": {"size": (640, 480), "repeats": 3}, "repeats": 2},
+        "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
+                             "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 4, "seed": 0,
+                  "rgb_sizes": [(640, 480)], "ir_sizes": [(320, 240), (160, 120)],
+                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 12, "n_partial": 4, "seed": 0,
+                              "rgb_size": (640, 480), "tof_size": (320, 240)}},
     },
 }
 
@@ -180,6 +193,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "depth"):
             results["depth"] = depth.run_depth(plan["depth"], jobs=jobs, figures_dir=figures_dir or out_dir)
 
+    if "coded" in sections and plan.get("coded"):
+        from bench import coded
+
+        with timed(sec_t, "coded"):
+            results["coded"] = coded.run_coded(plan["coded"], work=work / "coded", jobs=jobs)
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -261,7 +280,7 @@ def _dry_run(plan: dict[str, Any]) -> int:
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "coded")
 
 
 def main(argv: list[str] | None = None) -> int:

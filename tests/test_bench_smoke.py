@@ -35,6 +35,9 @@ TINY_PLAN = {
               "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1,
                         "synth": {"supersample": 2, "tof_supersample": 4}},
               "speed": {"size": (160, 120), "repeats": 1}, "repeats": 1},
+    # issue 18's detection table on one small render per camera (~5 s); no partial-view solve
+    "coded": {"boards": ["charuco:5x4:60:45:DICT_4X4_50"], "n_views": 1, "seed": 0,
+              "rgb_sizes": [(320, 240)], "ir_sizes": [(160, 120)], "partial": None},
 }
 
 
@@ -100,6 +103,11 @@ def test_every_section_ran_on_the_tiny_set(bench_run):
     assert mem[3]["maxrss_mib"] > 10
 
     assert r["realdata"]["poveryang-tof100"]["present"] is False
+
+    cd = r["coded"]["detection"]
+    assert [(e["camera"], e["size"]) for e in cd] == [("rgb", [320, 240]), ("ir", [160, 120])]
+    assert all(set(e["methods"]) == {"tofcal", "opencv"} for e in cd)
+    assert cd[0]["methods"]["tofcal"]["found"] == 1
 
     # the N-camera section: one set, every solver on the same detections, scored per camera
     rg = r["rig"]
