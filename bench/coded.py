@@ -10,8 +10,10 @@ Two parts, on synthetic renders with known truth (tofcal.synth):
 - **What partial views buy**: two pair sets of the same seed and size, the first
   ``n_views - n_partial`` views identical; the rest are whole-board views in one set and
   views with the board a quarter to a half outside the RGB image in the other. Each is
-  calibrated jointly (tofcal.calibrate.calibrate_pair, depth residuals on) and each camera's
-  estimate compared with the truth: the projection difference of the true rays through the
+  calibrated jointly (tofcal.calibrate.calibrate_pair, depth residuals on) and compared with
+  the truth (tofcal.report.truth.compare_to_truth: extrinsics, depth correction, intrinsics;
+  the goals of the checkerboard rig apply to the partial-view set) and each camera's
+  estimate: the projection difference of the true rays through the
   image corners (the outer 15 % x 15 % of each corner) and over the whole image (the
   distortion error: intrinsics + distortion against the truth), px RMS.
 """
@@ -109,6 +111,7 @@ def partial_value(spec: dict[str, Any], *, work: Path, jobs: int | None) -> dict
     difference to the truth (corners, whole image)."""
     from tofcal.calibrate import PairJobOptions, calibrate_pair
     from tofcal.camera import CameraModel
+    from tofcal.report.truth import compare_to_truth
     from tofcal.synth import SynthConfig, synthesize
 
     out: dict[str, Any] = {"spec": dict(spec), "sets": {}}
@@ -138,12 +141,13 @@ def partial_value(spec: dict[str, Any], *, work: Path, jobs: int | None) -> dict
             cams[cam] = {**_projection_errors(est, tr), "views_found": len(found),
                          "points": int(sum(d.n_points for d in found)),
                          "k1_err": float(est.dist[0] - tr.dist[0])}
-        e, et = cal.results["extrinsics"]["tof_to_rgb"], truth["extrinsics"]["tof_to_rgb"]
-        dR = np.asarray(e["R"]) @ np.asarray(et["R"]).T
+        cmp = compare_to_truth(cal.results, truth)
+        for cam in ("rgb", "tof"):
+            cams[cam].update({k: float(cmp["cameras"][cam][k]) for k in ("fx_pct", "fy_pct", "cx_px", "cy_px")})
         out["sets"][name] = {
             "ok": True, "n_views": base["n_views"], "n_partial": n_partial, "cameras": cams,
-            "t_err_mm": float(np.linalg.norm(np.asarray(e["t_mm"]) - np.asarray(et["t_mm"]))),
-            "r_err_deg": float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))),
+            "t_err_mm": float(cmp["t_err_mm"]), "r_err_deg": float(cmp["r_err_deg"]),
+            "depth_err_mm": float(cmp["depth_err_mm"]),
             "times_s": {"render": t_render, "calibrate": t_cal}}
         log(f"coded: partial-view value, {name}: rgb corners {cams['rgb']['corner_rms_px']:.3f} px, "
             f"tof corners {cams['tof']['corner_rms_px']:.3f} px")

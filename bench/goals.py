@@ -255,6 +255,23 @@ def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                          if tc is not None else "no corner found by both"))
     pv = (cd.get("partial") or {}).get("sets", {})
     w, p = pv.get("whole", {}), pv.get("partial", {})
+    # the joint RGB-ToF calibration with a ChArUco board (partial views in) at the goals of the
+    # checkerboard rig (issue 4), depth residuals included
+    note = (f"{(cd.get('partial') or {}).get('spec', {}).get('board')}, {p.get('n_views')} views "
+            f"({p.get('n_partial')} partial), seed {(cd.get('partial') or {}).get('spec', {}).get('seed')}"
+            if p.get("ok") else "not run")
+    pc = p.get("cameras", {}) if p.get("ok") else {}
+    for goal, val, lim, fmt in (
+            ("ToF->RGB translation error", p.get("t_err_mm"), 0.5, "{:.3f} mm"),
+            ("ToF->RGB rotation error", p.get("r_err_deg"), 0.05, "{:.4f} deg"),
+            ("depth correction error, worst over 0.5-2.5 m", p.get("depth_err_mm"), 1.0, "{:.3f} mm"),
+            ("ToF fx, fy error (worse of the two)",
+             max(abs(pc["tof"]["fx_pct"]), abs(pc["tof"]["fy_pct"])) if pc else None, 0.1, "{:.4f} %"),
+            ("RGB fx, fy error (worse of the two)",
+             max(abs(pc["rgb"]["fx_pct"]), abs(pc["rgb"]["fy_pct"])) if pc else None, 0.03, "{:.4f} %")):
+        unit = fmt.split()[-1]
+        rows.append(_row(f"ChArUco pair: {goal}", "18", val, f"<= {lim:g} {unit}", lambda x, lim=lim: x <= lim,
+                         fmt=fmt, note=note))
     for cam in ("rgb", "tof"):
         a = w.get("cameras", {}).get(cam, {}).get("corner_rms_px") if w.get("ok") else None
         b = p.get("cameras", {}).get(cam, {}).get("corner_rms_px") if p.get("ok") else None

@@ -470,14 +470,15 @@ def _coded(cd: dict[str, Any]) -> list[str]:
         rows = []
         for name, s in pv["sets"].items():
             if not s.get("ok"):
-                rows.append([name, "failed: " + s.get("error", "")[:80], "", "", "", "", ""])
+                rows.append([name, "failed: " + s.get("error", "")[:80], "", "", "", "", "", ""])
                 continue
             for cam, c in s["cameras"].items():
                 rows.append([name, cam, f"{c['views_found']} ({c['points']})", _f(c["corner_rms_px"]),
                              _f(c["image_rms_px"]), _f(c["k1_err"]),
-                             f"{s['t_err_mm']:.3f} mm / {s['r_err_deg']:.4f} deg"])
+                             f"{s['t_err_mm']:.3f} mm / {s['r_err_deg']:.4f} deg",
+                             f"{s['depth_err_mm']:.3f} mm" if "depth_err_mm" in s else "–"])
         L += _table(["set", "camera", "views found (points)", "corner px", "image px", "k1 error",
-                     "ToF->RGB error"], rows)
+                     "ToF->RGB error", "depth correction error"], rows)
     return L + [""]
 
 

@@ -53,11 +53,12 @@ PLANS: dict[str, dict[str, Any]] = {
                   "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
                   "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
         # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
-        # what partial views buy on the pair (16 views, 6 of them partial in the second set)
+        # what partial views buy on the pair (20 views as the checkerboard rig, 6 of them partial in the
+        # second set, which is also held to the checkerboard rig's accuracy goals)
         "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 10, "seed": 0,
                   "rgb_sizes": [(1280, 960)], "ir_sizes": [(320, 240), (160, 120)],
-                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 16, "n_partial": 6, "seed": 0,
+                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 20, "n_partial": 6, "seed": 0,
                               "rgb_size": (1280, 960), "tof_size": (320, 240)}},
     },
     "quick": {

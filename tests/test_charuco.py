@@ -320,3 +320,39 @@ def test_stereo_calibration_recovers_truth(charuco_set):
     dm, dmt = d["depth_model"], truth["depth_model"]
     assert abs(dm["scale"] - dmt["scale"]) <= 4 * dm["std"]["scale"]
     assert abs(dm["offset_mm"] - dmt["offset_mm"]) <= 4 * dm["std"]["offset_mm"]
+
+
+def test_capture_check_counts_partial_views(charuco_set):
+    """capture-check's RGB coverage counts every point of every found RGB detection of a
+    coded board, partial views (and views the ToF missed) included."""
+    from tofcal.check.run import run_check
+
+    cfg, truth, cal = charuco_set
+    rep = run_check(cal.capture_set, cfg.board_obj, detection_set=cal.detections, jobs=1, show_progress=False)
+    grid = np.asarray(rep.summary["coverage"]["rgb"]["grid"])
+    found = cal.detections.found("rgb")
+    assert any(truth["views"][int(d.view)]["partial"] for d in found)
+    assert grid.sum() == sum(d.n_points for d in found)
+
+
+def test_coded_boards_bypass_the_half_turn_relabelling(charuco_set):
+    """reconcile_order (the checkerboard's 180-degree ambiguity between cameras) leaves a
+    coded board's ids alone, even ids a checkerboard would relabel: markers name the corners."""
+    from tofcal.camera import CameraModel
+    from tofcal.solve.rig import RigView, reconcile_order, rotated_ids
+
+    cfg, truth, _ = charuco_set
+    b = cfg.board_obj
+    views = []
+    for v in truth["views"][:6]:
+        ids = np.arange(b.n_points)
+        turned = rotated_ids(ids, b.cols, b.rows, 2)  # what a turned checkerboard labelling looks like
+        views.append(RigView(v["view"], {"rgb": (ids, np.asarray(v["rgb_points_px"])),
+                                         "tof": (turned, np.asarray(v["tof_points_px"]))}))
+    before = [v.points["tof"][0].copy() for v in views]
+    rgb, tof = (CameraModel.from_dict(truth["cameras"][c]) for c in ("rgb", "tof"))
+    assert reconcile_order(views, b, "rgb", rgb, "tof", tof) == []
+    assert all(np.array_equal(v.points["tof"][0], t) for v, t in zip(views, before))
+    # the same observations on a checkerboard of the same grid would be relabelled
+    checker = Board.parse(f"checkerboard:{b.cols}x{b.rows}:{b.pitch_mm:g}")
+    assert reconcile_order(views, checker, "rgb", rgb, "tof", tof)

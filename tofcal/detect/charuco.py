@@ -18,11 +18,16 @@ One module for both coded kinds (tofcal.board: ``charuco``, ``aprilgrid``). For 
    AprilGrid: the tag corners (Kalibr's ids, :meth:`Board.tag_corner_ids`). Each corner must
    lie near its prediction from the local homography, else it is dropped.
 5. **Refinement on the original pixels** with the checkerboard's saddle fit
-   (:func:`~tofcal.detect.checkerboard.refine_saddle`, block windows): every ChArUco
-   corner and every AprilGrid tag corner (with Kalibr's corner squares) is a chessboard
-   saddle, but only out to the marker / tag border: the window is that region, shrunk by
-   2.5 fitted sigma. Where it is below :data:`MIN_SADDLE_PX` (small markers) the detector's
-   corner is kept; a fit that moves a corner far from the detector's is not used.
+   (:func:`~tofcal.detect.checkerboard.refine_saddle`): every ChArUco corner and every
+   AprilGrid tag corner (with Kalibr's corner squares) is a chessboard saddle once the
+   markers are left out: the window covers the box of :func:`_saddle_box_mm` around the
+   corner and the pixels that see a marker (or a tag's data), grown by GUARD_PX, get weight 0
+   (``pixel_weight``, through the corner's local homography). Where the box is below
+   :data:`MIN_SADDLE_PX` the detector's corner is kept; a fit that moves a corner more than
+   SADDLE_MAX_MOVE x the box is not used.
+6. **Growing** (:func:`_grow`): board points the markers did not give are predicted one step
+   out from the points found and kept where a saddle of the right polarity is fitted close
+   to the prediction.
 
 A view is found when its points constrain a pose: at least :data:`MIN_POINTS` points, not
 all on one line (partial views are normal: ids say which corners they are).
@@ -354,8 +359,9 @@ def detect_coded(image: np.ndarray, board: Board, *, camera: str = "rgb", view: 
     Returns a :class:`Detection` whose ids index ``board.object_points()`` (any subset: a
     partial view), ascending, points in original-image px; found when the points constrain
     a pose (>= MIN_POINTS, not collinear). Never raises for bad image content.
-    quality: method, scale, prep, n_markers, rejected_markers, refined, saddle_half_px,
-    time_s.
+    quality: method, scale, prep, n_markers (layout-consistent), rejected_markers,
+    corners_off_prediction, refined (saddle-refined corners), saddle_box_px (median window
+    half-side), sigma_px, grown (corners added by growing), time_s.
     """
     import cv2
 
