@@ -261,14 +261,17 @@ def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
             f"({p.get('n_partial')} partial), seed {(cd.get('partial') or {}).get('spec', {}).get('seed')}"
             if p.get("ok") else "not run")
     pc = p.get("cameras", {}) if p.get("ok") else {}
+
+    def worse_f(cam: str) -> float | None:
+        c = pc.get(cam, {})
+        return max(abs(c["fx_pct"]), abs(c["fy_pct"])) if "fx_pct" in c and "fy_pct" in c else None
+
     for goal, val, lim, fmt in (
             ("ToF->RGB translation error", p.get("t_err_mm"), 0.5, "{:.3f} mm"),
             ("ToF->RGB rotation error", p.get("r_err_deg"), 0.05, "{:.4f} deg"),
             ("depth correction error, worst over 0.5-2.5 m", p.get("depth_err_mm"), 1.0, "{:.3f} mm"),
-            ("ToF fx, fy error (worse of the two)",
-             max(abs(pc["tof"]["fx_pct"]), abs(pc["tof"]["fy_pct"])) if pc else None, 0.1, "{:.4f} %"),
-            ("RGB fx, fy error (worse of the two)",
-             max(abs(pc["rgb"]["fx_pct"]), abs(pc["rgb"]["fy_pct"])) if pc else None, 0.03, "{:.4f} %")):
+            ("ToF fx, fy error (worse of the two)", worse_f("tof"), 0.1, "{:.4f} %"),
+            ("RGB fx, fy error (worse of the two)", worse_f("rgb"), 0.03, "{:.4f} %")):
         unit = fmt.split()[-1]
         rows.append(_row(f"ChArUco pair: {goal}", "18", val, f"<= {lim:g} {unit}", lambda x, lim=lim: x <= lim,
                          fmt=fmt, note=note))
