@@ -33,14 +33,16 @@ def _errors(ids: np.ndarray, px: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.linalg.norm(px - truth[ids], axis=1) if len(ids) else np.zeros(0)
 
 
-def detection_config(spec: str, camera: str, size: tuple[int, int], n_views: int, seed: int) -> dict[str, Any]:
-    """Detection rate and corner error of tofcal and of OpenCV alone on ``n_views`` renders."""
+def detection_config(spec: str, camera: str, size: tuple[int, int], n_views: int, seed: int, *,
+                     distance_mm: tuple[float, float] | None = None, margin_px: float = 10.0) -> dict[str, Any]:
+    """Detection rate and corner error of tofcal and of OpenCV alone on ``n_views`` renders
+    (``distance_mm``: the board-centre distance range, default synth's for the board)."""
     from tofcal.detect.charuco import MIN_POINTS, detect_coded, detect_opencv_only
     from tofcal.geometry import compose, invert, project_points
     from tofcal.synth import SynthConfig, render_rgb, render_tof, sample_poses, true_rig
 
     kw = {"rgb_size": size, "tof_size": (320, 240)} if camera == "rgb" else {"rgb_size": (320, 240), "tof_size": size}
-    cfg = SynthConfig(board=spec, n_views=n_views, seed=seed, **kw)
+    cfg = SynthConfig(board=spec, n_views=n_views, seed=seed, distance_mm=distance_mm, border_margin_px=margin_px, **kw)
     rig = true_rig(cfg)
     poses = sample_poses(cfg, rig)
     b = cfg.board_obj
@@ -83,6 +85,7 @@ def detection_config(spec: str, camera: str, size: tuple[int, int], n_views: int
                 "p95_px": float(np.percentile(a, 95)) if len(a) else None}
 
     return {"board": spec, "kind": b.kind, "camera": camera, "size": list(size), "n_views": n_views, "seed": seed,
+            "distance_mm": list(distance_mm) if distance_mm else None,
             "methods": {m: {"found": found[m], "rate": found[m] / n_views, "points": n_pts[m],
                             "error": stats(errs[m]), "error_common": stats(common[m])} for m in found},
             "time_s": {"median": float(np.median(times)), "max": float(np.max(times))}}
@@ -156,19 +159,30 @@ def partial_value(spec: dict[str, Any], *, work: Path, jobs: int | None) -> dict
 
 def run_coded(plan: dict[str, Any], *, work: Path, jobs: int | None = None) -> dict[str, Any]:
     """The section: ``plan`` = {"boards": [spec], "rgb_sizes": [(w, h)], "ir_sizes": [(w, h)],
-    "n_views": n, "seed": s, "partial": {"board", "n_views", "n_partial", "seed", "rgb_size",
-    "tof_size"} or None}."""
+    "n_views": n, "seed": s, "near": {"WxH": (near, far)} (IR sizes also run with the board
+    at this distance range, 3 px border margin), "partial": {"board", "n_views", "n_partial",
+    "seed", "rgb_size", "tof_size"} or None}."""
+    from tofcal.errors import InputError
+
     work.mkdir(parents=True, exist_ok=True)
     rows = []
     for spec in plan["boards"]:
         for cam, sizes in (("rgb", plan.get("rgb_sizes", [(1280, 960)])), ("ir", plan.get("ir_sizes", [(320, 240)]))):
             for size in sizes:
-                r = detection_config(spec, cam, tuple(size), plan["n_views"], plan.get("seed", 0))
-                m = r["methods"]
-                log(f"coded: {spec} {cam} {size[0]}x{size[1]}: tofcal {m['tofcal']['found']}/{r['n_views']} "
-                    f"median {m['tofcal']['error']['median_px']}, OpenCV {m['opencv']['found']}/{r['n_views']} "
-                    f"median {m['opencv']['error']['median_px']}")
-                rows.append(r)
+                near = (plan.get("near") or {}).get(f"{size[0]}x{size[1]}") if cam == "ir" else None
+                for dist in (None, near) if near else (None,):
+                    try:
+                        r = detection_config(spec, cam, tuple(size), plan["n_views"], plan.get("seed", 0),
+                                             distance_mm=tuple(dist) if dist else None,
+                                             margin_px=3.0 if dist else 10.0)
+                    except InputError as e:  # synth could not place the views: no row, said so
+                        log(f"coded: {spec} {cam} {size[0]}x{size[1]}: not run ({e})")
+                        continue
+                    m = r["methods"]
+                    log(f"coded: {spec} {cam} {size[0]}x{size[1]}{' near' if dist else ''}: tofcal "
+                        f"{m['tofcal']['found']}/{r['n_views']} median {m['tofcal']['error']['median_px']}, OpenCV "
+                        f"{m['opencv']['found']}/{r['n_views']} median {m['opencv']['error']['median_px']}")
+                    rows.append(r)
     out: dict[str, Any] = {"detection": rows}
     if plan.get("partial"):
         out["partial"] = partial_value(plan["partial"], work=work / "partial", jobs=jobs)

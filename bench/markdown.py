@@ -452,7 +452,9 @@ def _coded(cd: dict[str, Any]) -> list[str]:
     rows = []
     for r in cd.get("detection", []):
         t, o = r["methods"]["tofcal"], r["methods"]["opencv"]
-        rows.append([r["board"], r["camera"], f"{r['size'][0]}x{r['size'][1]}",
+        dist = r.get("distance_mm")
+        rows.append([r["board"], r["camera"], f"{r['size'][0]}x{r['size'][1]}"
+                     + (f" at {dist[0]:.0f}-{dist[1]:.0f} mm" if dist else ""),
                      f"{t['found']}/{r['n_views']} ({t['points']})", f"{o['found']}/{r['n_views']} ({o['points']})",
                      f"{_f(t['error']['median_px'])} / {_f(t['error']['p95_px'])}",
                      f"{_f(o['error']['median_px'])} / {_f(o['error']['p95_px'])}",

@@ -58,6 +58,8 @@ PLANS: dict[str, dict[str, Any]] = {
         "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 10, "seed": 0,
                   "rgb_sizes": [(1280, 960)], "ir_sizes": [(320, 240), (160, 120)],
+                  # a 160x120 ToF sees the board as large as a 320x240 one from about half as far
+                  "near": {"160x120": (380.0, 560.0)},
                   "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 20, "n_partial": 6, "seed": 0,
                               "rgb_size": (1280, 960), "tof_size": (320, 240)}},
     },
@@ -77,6 +79,7 @@ PLANS: dict[str, dict[str, Any]] = {
         "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 4, "seed": 0,
                   "rgb_sizes": [(640, 480)], "ir_sizes": [(320, 240), (160, 120)],
+                  "near": {"160x120": (380.0, 560.0)},
                   "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 12, "n_partial": 4, "seed": 0,
                               "rgb_size": (640, 480), "tof_size": (320, 240)}},
     },
