@@ -242,9 +242,9 @@ def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     for r in cd.get("detection", []):
         t, o = r["methods"]["tofcal"], r["methods"]["opencv"]
         dist = r.get("distance_mm")
-        where = (f"{r['kind']} {r['camera'].upper()} {r['size'][0]}x{r['size'][1]}"
+        where = (f"{r['board']} {r['camera'].upper()} {r['size'][0]}x{r['size'][1]}"
                  + (f" at {dist[0]:.0f}-{dist[1]:.0f} mm" if dist else ""))
-        note = f"{r['board']}, {r['n_views']} views, OpenCV {o['found']}/{r['n_views']}"
+        note = f"{r['n_views']} views, OpenCV {o['found']}/{r['n_views']}"
         neither = t["found"] == 0 and o["found"] == 0  # nothing to compare: not a pass
         rows.append(_row(f"{where}: tofcal views found - OpenCV's", "18",
                          None if neither else float(t["found"] - o["found"]), ">= 0",
