@@ -52,6 +52,11 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0, 1, 2], "n_views": 6, "tof_size": (320, 240), "rgb_size": (640, 480)},
                   "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
                   "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
+        # issue 14 (bench/refine.py): synth --scene --rig phone --ois at a fifth (main 800x600, ToF 128x96)
+        # and at half size (main 2000x1500, ToF 320x240); one 12 MP shot (less supersampling) for the time
+        "refine": {"sets": [{"scale": 0.2, "seeds": [0, 1], "n_views": 3},
+                            {"scale": 0.5, "seeds": [0], "n_views": 2, "flow": ["dis"]}],
+                   "speed": {"scale": 1.0, "synth": {"supersample": 1, "tof_supersample": 2}}},
         # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
         # what partial views buy on the pair (20 views as the checkerboard rig, 6 of them partial in the
         # second set, which is also held to the checkerboard rig's accuracy goals)
@@ -76,6 +81,7 @@ PLANS: dict[str, dict[str, Any]] = {
         "depth": {"raw": {"seeds": [0], "n_views": 2, "tof_size": (160, 120), "rgb_size": (320, 240)},
                   "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
                   "speed": {"size": (640, 480), "repeats": 3}, "repeats": 2},
+        "refine": {"sets": [{"scale": 0.2, "seeds": [0], "n_views": 1}]},
         "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 4, "seed": 0,
                   "rgb_sizes": [(640, 480)], "ir_sizes": [(320, 240), (160, 120)],
@@ -115,7 +121,7 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
 
     Returns the results dict that main() writes to results.json and renders as RESULTS.md.
     """
-    from bench import accuracy, detection, efficiency, realdata, timing
+    from bench import accuracy, detection, realdata, timing
     from bench.common import ensure_sets
 
     plan = plan or PLANS[mode]
@@ -196,6 +202,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
 
         with timed(sec_t, "depth"):
             results["depth"] = depth.run_depth(plan["depth"], jobs=jobs, figures_dir=figures_dir or out_dir)
+
+    if "refine" in sections and plan.get("refine"):
+        from bench import refine
+
+        with timed(sec_t, "refine"):
+            results["refine"] = refine.run_refine(plan["refine"])
 
     if "coded" in sections and plan.get("coded"):
         from bench import coded
@@ -284,7 +296,8 @@ def _dry_run(plan: dict[str, Any]) -> int:
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "coded")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "refine",
+            "coded")
 
 
 def main(argv: list[str] | None = None) -> int:

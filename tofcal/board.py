@@ -47,6 +47,8 @@ KINDS = ("checkerboard", "holes", *CODED_KINDS)
 APRILGRID_DICT = "DICT_APRILTAG_36h11"
 
 _NUM = r"(\d+(?:\.\d+)?)"
+#: more points per side than any printable board: a corrupted spec (and a huge allocation)
+MAX_POINTS_PER_SIDE = 1000
 _CHECKER_RE = re.compile(rf"^checkerboard:(\d+)x(\d+):{_NUM}(?::{_NUM}x{_NUM})?$")
 _HOLES_RE = re.compile(rf"^holes:(\d+)x(\d+):{_NUM}:{_NUM}:{_NUM}x{_NUM}$")
 _CHARUCO_RE = re.compile(rf"^charuco:(\d+)x(\d+):{_NUM}:{_NUM}:(dict_[a-z0-9_]+)(:legacy)?$")
@@ -114,6 +116,12 @@ class Board:
         elif self.cols < 2 or self.rows < 2:
             what = " inner corners (3x3 squares)" if self.kind == "charuco" else " points"
             raise InputError(f"board needs at least 2x2{what}, got {self.cols}x{self.rows}")
+        if self.cols > MAX_POINTS_PER_SIDE or self.rows > MAX_POINTS_PER_SIDE:
+            raise InputError(f"board of {self.cols}x{self.rows} points: at most {MAX_POINTS_PER_SIDE} per side")
+        if not all(np.isfinite(x) for x in (self.pitch_mm, self.hole_diameter_mm, *self.plate_mm, self.marker_mm,
+                                            self.spacing)):
+            raise InputError(f"board sizes must be finite numbers, got pitch {self.pitch_mm}, hole "
+                             f"{self.hole_diameter_mm}, plate {self.plate_mm}")
         if self.kind in CODED_KINDS:
             self._check_coded()
         if self.kind == "checkerboard" and (self.cols < 3 or self.rows < 3):
@@ -174,6 +182,8 @@ class Board:
     @classmethod
     def parse(cls, spec: str) -> "Board":
         """Parse a board spec string; raises InputError showing the expected form."""
+        if not isinstance(spec, str):
+            raise InputError(f"bad board spec {spec!r}; expected {CHECKER_FORM} or {HOLES_FORM}")
         s = spec.strip().lower()
         m = _CHARUCO_RE.match(s)
         if m:
