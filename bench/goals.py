@@ -1,4 +1,4 @@
-"""The goals of issues 3, 4, 7, 12, 13 and 15, each checked against the numbers of one run.
+"""The goals of issues 3, 4, 7, 12, 13, 15 and 18, each checked against the numbers of one run.
 
 :func:`evaluate` returns one row per goal: what it asks, the issue, the measured value,
 the target and pass / fail (None = not measured in this run, with the reason). Nothing
@@ -165,6 +165,7 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      note=f"one decoded RGB image is {held.get('rgb_image_u8', 0):.1f} MiB" if held else ""))
     rows += rig_goals(results)
     rows += depth_goals(results)
+    rows += coded_goals(results)
     rows += refine_goals(results)
     return rows
 
@@ -274,6 +275,61 @@ def depth_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                                                     if v is not None else "")))
     rows.append(_row("fuse: guided (default) coverage of the colour image", "13", _mean(gd.get("coverage")),
                      ">= 99 %", lambda x: x >= 0.99, fmt="{:.1%}", note=note))
+    return rows
+
+
+# --- issue 18: coded boards, partial views ---------------------------------------------------------
+
+def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 18: per board kind and camera size, tofcal finds the board in at least as many
+    views as OpenCV's detector alone and is at least as accurate on the corners both find;
+    partial views lower the image-corner projection error."""
+    cd = results.get("coded") or {}
+    rows: list[dict[str, Any]] = []
+    for r in cd.get("detection", []):
+        t, o = r["methods"]["tofcal"], r["methods"]["opencv"]
+        dist = r.get("distance_mm")
+        where = (f"{r['board']} {r['camera'].upper()} {r['size'][0]}x{r['size'][1]}"
+                 + (f" at {dist[0]:.0f}-{dist[1]:.0f} mm" if dist else ""))
+        note = f"{r['n_views']} views, OpenCV {o['found']}/{r['n_views']}"
+        neither = t["found"] == 0 and o["found"] == 0  # nothing to compare: not a pass
+        rows.append(_row(f"{where}: tofcal views found - OpenCV's", "18",
+                         None if neither else float(t["found"] - o["found"]), ">= 0",
+                         lambda x: x >= 0, fmt="{:+.0f}",
+                         note=note + (", neither found the board" if neither else f", tofcal {t['found']}")))
+        tc, oc = t["error_common"]["median_px"], o["error_common"]["median_px"]
+        rows.append(_row(f"{where}: tofcal / OpenCV median corner error (common corners)", "18",
+                         ratio(tc, oc) if tc is not None and oc else None, "<= 1", lambda x: x <= 1.0,
+                         fmt="{:.2f}", note=f"tofcal {_fmt(tc)} px, OpenCV {_fmt(oc)} px"
+                         if tc is not None else "no corner found by both"))
+    pv = (cd.get("partial") or {}).get("sets", {})
+    w, p = pv.get("whole", {}), pv.get("partial", {})
+    # the joint RGB-ToF calibration with a ChArUco board (partial views in) at the goals of the
+    # checkerboard rig (issue 4), depth residuals included
+    note = (f"{(cd.get('partial') or {}).get('spec', {}).get('board')}, {p.get('n_views')} views "
+            f"({p.get('n_partial')} partial), seed {(cd.get('partial') or {}).get('spec', {}).get('seed')}"
+            if p.get("ok") else "not run")
+    pc = p.get("cameras", {}) if p.get("ok") else {}
+
+    def worse_f(cam: str) -> float | None:
+        c = pc.get(cam, {})
+        return max(abs(c["fx_pct"]), abs(c["fy_pct"])) if "fx_pct" in c and "fy_pct" in c else None
+
+    for goal, val, lim, fmt in (
+            ("ToF->RGB translation error", p.get("t_err_mm"), 0.5, "{:.3f} mm"),
+            ("ToF->RGB rotation error", p.get("r_err_deg"), 0.05, "{:.4f} deg"),
+            ("depth correction error, worst over 0.5-2.5 m", p.get("depth_err_mm"), 1.0, "{:.3f} mm"),
+            ("ToF fx, fy error (worse of the two)", worse_f("tof"), 0.1, "{:.4f} %"),
+            ("RGB fx, fy error (worse of the two)", worse_f("rgb"), 0.03, "{:.4f} %")):
+        unit = fmt.split()[-1]
+        rows.append(_row(f"ChArUco pair: {goal}", "18", val, f"<= {lim:g} {unit}", lambda x, lim=lim: x <= lim,
+                         fmt=fmt, note=note))
+    for cam in ("rgb", "tof"):
+        a = w.get("cameras", {}).get(cam, {}).get("corner_rms_px") if w.get("ok") else None
+        b = p.get("cameras", {}).get(cam, {}).get("corner_rms_px") if p.get("ok") else None
+        rows.append(_row(f"partial views: {cam} image-corner projection error, partial / whole-only", "18",
+                         ratio(b, a) if a and b is not None else None, "< 1", lambda x: x < 1.0, fmt="{:.2f}",
+                         note=f"whole-only {_fmt(a)} px, with partial views {_fmt(b)} px" if a else "not run"))
     return rows
 
 

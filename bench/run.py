@@ -7,7 +7,8 @@ Everything in the output files comes from this run: accuracy against ground trut
 synthetic rigs for tofcal, the OpenCV-only pipeline and mrcal on the same inputs;
 efficiency against the Jacobian-predicted errors; detection rate, corner error and speed;
 wall time per stage; peak memory; the real image sets; the N-camera rigs against
-cv2.calibrateMultiview and mrcal (bench/rig.py). bench/README.md explains each figure.
+cv2.calibrateMultiview and mrcal (bench/rig.py); the coded boards and partial views of issue
+18 (bench/coded.py). bench/README.md explains each figure.
 Synthetic sets are cached in bench/out/sets/ (re-runs skip the rendering); the detection
 stage is run and timed every time.
 """
@@ -56,6 +57,16 @@ PLANS: dict[str, dict[str, Any]] = {
         "refine": {"sets": [{"scale": 0.2, "seeds": [0, 1], "n_views": 3},
                             {"scale": 0.5, "seeds": [0], "n_views": 2, "flow": ["dis"]}],
                    "speed": {"scale": 1.0, "synth": {"supersample": 1, "tof_supersample": 2}}},
+        # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
+        # what partial views buy on the pair (20 views as the checkerboard rig, 6 of them partial in the
+        # second set, which is also held to the checkerboard rig's accuracy goals)
+        "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
+                             "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 10, "seed": 0,
+                  "rgb_sizes": [(1280, 960)], "ir_sizes": [(320, 240), (160, 120)],
+                  # a 160x120 ToF sees the board as large as a 320x240 one from about half as far
+                  "near": {"160x120": (380.0, 560.0)},
+                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 20, "n_partial": 6, "seed": 0,
+                              "rgb_size": (1280, 960), "tof_size": (320, 240)}},
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -71,6 +82,12 @@ PLANS: dict[str, dict[str, Any]] = {
                   "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
                   "speed": {"size": (640, 480), "repeats": 3}, "repeats": 2},
         "refine": {"sets": [{"scale": 0.2, "seeds": [0], "n_views": 1}]},
+        "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
+                             "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 4, "seed": 0,
+                  "rgb_sizes": [(640, 480)], "ir_sizes": [(320, 240), (160, 120)],
+                  "near": {"160x120": (380.0, 560.0)},
+                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 12, "n_partial": 4, "seed": 0,
+                              "rgb_size": (640, 480), "tof_size": (320, 240)}},
     },
 }
 
@@ -192,6 +209,12 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "refine"):
             results["refine"] = refine.run_refine(plan["refine"])
 
+    if "coded" in sections and plan.get("coded"):
+        from bench import coded
+
+        with timed(sec_t, "coded"):
+            results["coded"] = coded.run_coded(plan["coded"], work=work / "coded", jobs=jobs)
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -273,7 +296,8 @@ def _dry_run(plan: dict[str, Any]) -> int:
     return 0
 
 
-SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "refine")
+SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "refine",
+            "coded")
 
 
 def main(argv: list[str] | None = None) -> int:
