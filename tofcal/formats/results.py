@@ -346,7 +346,8 @@ def _check_rig(d: dict[str, Any], source: str) -> None:
 # consumer (report, export, gates, priors) may trust their types and shapes
 
 def _is_number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
+    """A JSON number, or a numpy one (a results dict in memory, before it is written)."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
 def _number_or_null(value: Any, what: str) -> None:
@@ -358,8 +359,12 @@ def _number_or_null(value: Any, what: str) -> None:
 def _has_non_number(value: Any) -> bool:
     """A list (nested) holding anything but numbers: null, true, a string (np.asarray would
     turn null into NaN and "1.5" into 1.5)."""
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return any(_has_non_number(x) for x in value)
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind in "iuf":
+            return False
+        return value.dtype.kind != "O" or any(_has_non_number(x) for x in value.ravel().tolist())
     return not _is_number(value)
 
 

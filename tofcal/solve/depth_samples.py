@@ -96,6 +96,19 @@ def _plate_by_rays(board: Board, camera: CameraModel, R: np.ndarray, t: np.ndarr
     return hit.astype(np.uint8)
 
 
+def _projection_invertible(poly_px: np.ndarray, points_cam: np.ndarray, camera: CameraModel) -> bool:
+    """Whether the lens model maps the outline's rays one to one onto ``poly_px``: undistorting
+    the projected points gives their rays back (beyond its monotonic range a distortion
+    polynomial folds and the projected outline bounds nothing)."""
+    from ..geometry import undistort_pixels
+
+    if not np.isfinite(poly_px).all():
+        return False
+    xy = points_cam[:, :2] / points_cam[:, 2:3]
+    back = undistort_pixels(poly_px, camera)
+    return bool(np.all(np.abs(back - xy) < 1e-4 * (1.0 + np.abs(xy))))
+
+
 def board_region_mask(board: Board, camera: CameraModel, R_cam_board: np.ndarray,
                       t_cam_board_mm: np.ndarray, *, erode_px: float = 2.0,
                       hole_margin_px: float = 1.5) -> np.ndarray:
@@ -112,12 +125,12 @@ def board_region_mask(board: Board, camera: CameraModel, R_cam_board: np.ndarray
     if np.any(outline[:, 2] <= 1.0):
         return mask.astype(bool)  # plate crosses the camera plane: no trustworthy region
     poly = project_points(outline, camera)
-    if np.all((poly >= -0.5) & (poly <= np.array([w - 0.5, h - 0.5]))):
+    if _projection_invertible(poly, outline, camera):
         _fill(mask, poly, 1)
     else:
-        # the plate leaves the image (a partial view): projected far outside the field the
-        # outline can fold back under the distortion, so the region is found per pixel,
-        # each pixel's ray meeting the plate (the same test the renderer makes)
+        # the plate leaves the image far into the field where the lens model folds back (a
+        # partial view): the projected outline is no boundary there, so the region is found
+        # per pixel, each pixel's ray meeting the plate (the same test the renderer makes)
         mask = _plate_by_rays(board, camera, R_cam_board, t_cam_board_mm)
     r = int(np.ceil(erode_px))
     if r > 0:
