@@ -8,11 +8,13 @@ On one default-like set (``tofcal synth`` pair rig: checkerboard 9x6 / 40 mm, 12
 - per image kind (colour, IR), on one core (OpenCV at one thread): tofcal's
   ``detect_checkerboard`` against ``cv2.findChessboardCornersSB`` (EXHAUSTIVE |
   NORMALIZE_IMAGE: the OpenCV user's first flags; IR min-max stretched to 8 bits) on the same
-  image, best of ``--repeat`` per image; median corner error against the true projections and
+  image, best of ``--repeat`` per image in CPU time (process_time: on a loaded machine the
+  work, not the waiting for a core); median corner error against the true projections and
   the number found, for both;
 - per stage, as the bench's Time section does: detect (``detect_set``, default jobs), the joint
   solve with depth, the report stage (bench.timing.report_stage), against the OpenCV-only
-  pipeline (the faster of its two variants, bench.solvers), best of ``--repeat`` each;
+  pipeline (the faster of its two variants, bench.solvers), best of ``--repeat`` each, in wall
+  time and in CPU time (this process and its joined children: the detection workers);
 - with ``--profile``: cProfile of the in-process detection of a few views of each kind, the
   solve and the report, top functions by cumulative and internal time (stderr).
 
@@ -36,13 +38,22 @@ if __package__ in (None, ""):
 import numpy as np  # noqa: E402
 
 
-def _best(fn, repeat: int):
+def _best(fn, repeat: int, clock=time.perf_counter):
     best, out = float("inf"), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best, out
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its waited-for children (the detection workers are
+    joined when detect_set returns): on a loaded machine the work done, without the waiting."""
+    import resource
+
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
 
 def _sb(img8, board):
@@ -71,13 +82,14 @@ def per_image(cs, truth, board, *, repeat: int) -> dict:
         for v in cs.views:
             img = read_image(v.path(cam))
             true = np.asarray(tv[v.stem][key], float)
-            dt, det = _best(lambda: detect_checkerboard(img, board, camera=cam, view=v.stem), repeat)
+            dt, det = _best(lambda: detect_checkerboard(img, board, camera=cam, view=v.stem), repeat,
+                            time.process_time)
             t_tc.append(dt)
             if det.found:
                 methods[det.method] = methods.get(det.method, 0) + 1
                 e_tc.append(np.linalg.norm(det.points_px - true[det.ids], axis=1))
             img8 = _minmax8(img)
-            dt, pts = _best(lambda: _sb(img8, board), repeat)
+            dt, pts = _best(lambda: _sb(img8, board), repeat, time.process_time)
             t_sb.append(dt)
             e = _median_err(pts, true, board)
             if e is not None:
@@ -94,29 +106,44 @@ def per_image(cs, truth, board, *, repeat: int) -> dict:
     return out
 
 
+def _best2(fn, repeat: int):
+    """(best wall s, best CPU s, result) over ``repeat`` runs."""
+    wall = cpu = float("inf")
+    out = None
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), _cpu()
+        out = fn()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu() - c0)
+    return wall, cpu, out
+
+
 def stages(cs, board, folder, *, repeat: int, work: Path) -> dict:
     from bench import solvers, timing
     from bench.common import read_truth
     from bench.detection import detection_stats
     from tofcal.detect.stage import detect_set
 
-    t_det, ds = _best(lambda: detect_set(cs, board, progress=False), repeat)
-    t_sol, sol = _best(lambda: solvers.tofcal_stereo(cs, ds, board, use_depth=True), repeat)
+    t_det, c_det, ds = _best2(lambda: detect_set(cs, board, progress=False), repeat)
+    t_sol, c_sol, sol = _best2(lambda: solvers.tofcal_stereo(cs, ds, board, use_depth=True), repeat)
     if not sol.get("ok"):
         raise SystemExit(f"tofcal solve failed: {sol.get('error')}")
-    t_rep = min(timing.report_stage(sol["calib"], capture_root=folder, out_dir=work / "report")["total"]
-                for _ in range(repeat))
-    t_cv, cv = _best(lambda: solvers.opencv_pipeline(cs, board), repeat)
-    t_cvf, cvf = _best(lambda: solvers.opencv_pipeline_flag_search(cs, board), repeat)
+    t_rep, c_rep, _ = _best2(lambda: timing.report_stage(sol["calib"], capture_root=folder,
+                                                          out_dir=work / "report"), repeat)
+    t_cv, c_cv, cv = _best2(lambda: solvers.opencv_pipeline(cs, board), repeat)
+    t_cvf, c_cvf, cvf = _best2(lambda: solvers.opencv_pipeline_flag_search(cs, board), repeat)
     cv_best = min(t for t, r in ((t_cv, cv), (t_cvf, cvf)) if r.get("ok"))
+    cv_best_cpu = min(t for t, r in ((c_cv, cv), (c_cvf, cvf)) if r.get("ok"))
     from tofcal.report.truth import compare_to_truth
 
     truth = read_truth(folder)
     cmp = compare_to_truth(sol["calib"], truth)
-    total = t_det + t_sol + t_rep
+    total, total_cpu = t_det + t_sol + t_rep, c_det + c_sol + c_rep
     return {"detect_s": t_det, "solve_s": t_sol, "report_s": t_rep, "total_s": total,
             "opencv_s": t_cv, "opencv_flags_s": t_cvf, "opencv_best_s": cv_best,
             "ratio": total / cv_best, "ratio_without_report": (t_det + t_sol) / cv_best,
+            "cpu_s": {"detect": c_det, "solve": c_sol, "report": c_rep, "total": total_cpu,
+                      "opencv": c_cv, "opencv_flags": c_cvf, "opencv_best": cv_best_cpu,
+                      "ratio": total_cpu / cv_best_cpu, "ratio_without_report": (c_det + c_sol) / cv_best_cpu},
             "detection": {c: {k: e[k] for k in ("found", "total", "median_err_px", "p95_err_px")}
                           for c, e in detection_stats(ds, truth, board).items()},
             "accuracy": {"t_err_mm": cmp.get("t_err_mm"), "r_err_deg": cmp.get("r_err_deg"),
@@ -129,7 +156,7 @@ def profile(cs, board, ds, sol, folder, work: Path, *, n_views: int = 4, top: in
     from tofcal.detect.checkerboard import detect_checkerboard
 
     def show(title, fn):
-        pr = cProfile.Profile()
+        pr = cProfile.Profile(time.process_time)  # CPU time: the load of other processes left out
         pr.enable()
         fn()
         pr.disable()
@@ -185,6 +212,10 @@ def main(argv=None) -> int:
         print(f"detect {st['detect_s']:.2f} solve {st['solve_s']:.2f} report {st['report_s']:.2f} = "
               f"{st['total_s']:.2f} s; OpenCV {st['opencv_s']:.2f} / flags {st['opencv_flags_s']:.2f}; "
               f"ratio {st['ratio']:.3f} (without report {st['ratio_without_report']:.3f})", flush=True)
+        c = st["cpu_s"]
+        print(f"CPU s: detect {c['detect']:.2f} solve {c['solve']:.2f} report {c['report']:.2f} = {c['total']:.2f}; "
+              f"OpenCV {c['opencv']:.2f} / flags {c['opencv_flags']:.2f}; ratio {c['ratio']:.3f} "
+              f"(without report {c['ratio_without_report']:.3f})", flush=True)
         print(f"detection {json.dumps(st['detection'])}\naccuracy {json.dumps(st['accuracy'])}", flush=True)
         if a.profile:
             profile(cs, board, ds, sol, folder, work)

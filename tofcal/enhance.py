@@ -109,8 +109,10 @@ def _central(a: np.ndarray) -> np.ndarray:
     return a[h // 4: h - h // 4, w // 4: w - w // 4]
 
 
-def _range_used(a: np.ndarray, full: float) -> float:
-    p_lo, p_hi = np.percentile(a, [0.5, 99.5])
+def _range_used(a: np.ndarray, full: float, pct: tuple[float, float] | None = None) -> float:
+    """Fraction of ``full`` spanned by the p0.5..p99.5 values of ``a`` (``pct``: those two
+    percentiles when already known)."""
+    p_lo, p_hi = np.percentile(a, [0.5, 99.5]) if pct is None else pct
     return float(min(1.0, (p_hi - p_lo) / full)) if full > 0 else 0.0
 
 
@@ -156,14 +158,18 @@ def enhance_ir(
         saturated = a >= top
     else:
         saturated = (af >= hi_all) if np.count_nonzero(af >= hi_all) > 1 else np.zeros(a.shape, bool)
+    # every percentile of the input in one pass over it (np.percentile of several q gives
+    # each the value a call of its own would)
+    qs = sorted({0.5, 99.5} | ({low_pct, high_pct} if method == "percentile" else set()))
+    pv = dict(zip(qs, (float(v) for v in np.percentile(af, qs))))
     if nosignal_level is None:  # "at or near zero" relative to the image's own bright level
-        nosignal_level = 1e-3 * float(np.percentile(af, 99.5))
+        nosignal_level = 1e-3 * pv[99.5]
     nosignal = af <= max(nosignal_level, 0.0)
 
     if method == "minmax":
         lo, hi = lo_all, hi_all
     else:
-        lo, hi = (float(v) for v in np.percentile(af, [low_pct, high_pct]))
+        lo, hi = pv[low_pct], pv[high_pct]
         if hi <= lo:  # e.g. a mostly-constant image: fall back to the full range
             lo, hi = lo_all, hi_all
     x = np.clip((af - lo) / (hi - lo), 0.0, 1.0)
@@ -188,7 +194,7 @@ def enhance_ir(
     stats = {
         "method": method + ("+clahe" if clahe else "") + (f"+gamma{gamma:g}" if gamma != 1.0 else ""),
         "low": lo, "high": hi,
-        "range_used_before": _range_used(af - base, full_in),
+        "range_used_before": _range_used(af - base, full_in, (pv[0.5], pv[99.5]) if base == 0.0 else None),
         "range_used_after": _range_used(img16.astype(np.float64), 65535.0),
         "contrast_before": _contrast(before - base),
         "contrast_after": _contrast(after),

@@ -40,6 +40,7 @@ FAST_LARGE_PIXELS = 2_000_000     # images above this are searched on a downscal
 FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
+IR_NATIVE_FIRST_WIDTH = 200      # IR wider than this (up to 400 px) tries lcn@1x before lcn@2x
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
 MIN_ALTERNATION = 0.9             # cell_alternation below this: a grid laid across the squares
 GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
@@ -196,6 +197,8 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
     if camera == "ir" and w <= 400:
         out = [("sb", "lcn", 2.0), ("sb", "stretch", float(IR_UPSAMPLE)), ("sb", "lcn", 1.0),
                ("sb", "stretch", 1.0)]
+        if w > IR_NATIVE_FIRST_WIDTH:
+            out.insert(0, out.pop(2))  # lcn@1x first
         if w <= 200:
             out.append(("sb", "stretch", 4.0))
         return out + [("sb", "lcn", float(IR_UPSAMPLE)), ("classic", "stretch", float(IR_UPSAMPLE)),
@@ -520,38 +523,62 @@ def _directions(points: np.ndarray, cols: int, rows: int) -> tuple[np.ndarray, n
 
 # --- sub-pixel refinement -----------------------------------------------------------------
 
-_SQ2 = np.sqrt(2.0)
-_C = 2.0 / np.sqrt(np.pi)
+_SQ2 = float(np.sqrt(2.0))  # python floats: numpy scalars would promote float32 arrays
+_C = float(2.0 / np.sqrt(np.pi))
 LOG_SIGMA_MIN = float(np.log(0.25))
 _NP = 11  # cx cy th1 th2 log_sigma | m gx gy A ax ay
+# a corner leaves the LM loop once its step is below 1e-4 px; in the passes before the last
+# (which only place the next pass's window and robust weights) below this
+PASS0_STEP_PX = 1e-2
+FIT_DTYPE = np.float32  # the saddle fit's pixel arithmetic (refine_saddle)
+
+
+# erf(x) = 1 - t (a1 + t (a2 + ... + t a5)) exp(-x^2), t = 1 / (1 + p x), x >= 0
+# (Abramowitz & Stegun 7.1.26, |error| <= 1.5e-7): the exp(-x^2) is the one the
+# Jacobian needs anyway, so erf costs a few multiplications instead of scipy's erf (which
+# was most of the detector's time). 1.5e-7 of the saddle's amplitude is far below any
+# image noise; the model stays exactly point-symmetric (erf is odd by construction).
+_ERF_P = 0.3275911
+_ERF_A = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
+
+
+def _erf_q(z: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """erf(z) given q = exp(-z^2) (same shape)."""
+    t = 1.0 / (1.0 + _ERF_P * np.abs(z))
+    a1, a2, a3, a4, a5 = _ERF_A
+    y = ((((a5 * t + a4) * t + a3) * t + a2) * t + a1) * t
+    y *= q
+    np.subtract(1.0, y, out=y)
+    return np.copysign(y, z, out=y)
 
 
 def _saddle_model(P, X, Y, dx, dy, jac: bool):
-    from scipy.special import erf
-
+    """Model (K, P) and Jacobian (K, 11, P) at the pixels X, Y (K, P), in their dtype."""
+    dt = X.dtype
+    P = P.astype(dt, copy=False)
     cx, cy, t1, t2, s = (P[:, i:i + 1] for i in range(5))
     m, gx, gy, A, ax, ay = (P[:, i:i + 1] for i in range(5, 11))
-    sig = np.exp(s)
+    k = 1.0 / (_SQ2 * np.exp(s))  # (K, 1): z = d / (sqrt2 sigma)
     ex, ey = X - cx, Y - cy
     c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
-    d1 = ex * c1 + ey * s1
-    d2 = ex * c2 + ey * s2
-    z1, z2 = d1 / (_SQ2 * sig), d2 / (_SQ2 * sig)
-    e1, e2 = erf(z1), erf(z2)
+    z1 = ex * (c1 * k) + ey * (s1 * k)
+    z2 = ex * (c2 * k) + ey * (s2 * k)
+    q1, q2 = np.exp(-z1 * z1), np.exp(-z2 * z2)
+    e1, e2 = _erf_q(z1, q1), _erf_q(z2, q2)
     amp = A + ax * dx + ay * dy
     e12 = e1 * e2
     M = m + gx * dx + gy * dy + amp * e12
     if not jac:
         return M, None
-    g1 = _C * np.exp(-z1 * z1) / (_SQ2 * sig)
-    g2 = _C * np.exp(-z2 * z2) / (_SQ2 * sig)
-    J = np.empty((M.shape[0], _NP, M.shape[1]))  # (K, params, pixels)
-    a1, a2 = amp * g1 * e2, amp * e1 * g2
+    J = np.empty((M.shape[0], _NP, M.shape[1]), dt)  # (K, params, pixels)
+    ak = amp * (_C * k)
+    a1, a2 = ak * q1 * e2, ak * e1 * q2  # d M / d d1, d M / d d2
     J[:, 0] = -a1 * c1 - a2 * c2
     J[:, 1] = -a1 * s1 - a2 * s2
     J[:, 2] = a1 * (ey * c1 - ex * s1)
     J[:, 3] = a2 * (ey * c2 - ex * s2)
-    J[:, 4] = -(a1 * d1 + a2 * d2)
+    # d / d log sigma: -(a1 d1 + a2 d2), d = z / k
+    J[:, 4] = -(a1 * z1 + a2 * z2) / k
     J[:, 5] = 1.0
     J[:, 6] = dx
     J[:, 7] = dy
@@ -566,7 +593,7 @@ def _normal_eq(J, W, r):
     JW = J * W[:, None, :]
     H = np.matmul(JW, J.transpose(0, 2, 1))
     g = np.matmul(JW, r[:, :, None])[:, :, 0]
-    return H, g
+    return H.astype(np.float64, copy=False), g.astype(np.float64, copy=False)
 
 
 def _block_weights(ex, ey, Minv, n_u, n_v, sin_uv, side_len, sigma, r2, cap):
@@ -661,20 +688,27 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
                                 np.exp(ls), r2, radius) * inside
         if invalid_value is not None:
             Wt = Wt * (I != invalid_value)
-        dx, dy = X - c[:, :1], Y - c[:, 1:]
+        # the fit works in each window's own frame (origin at its centre pixel ctr) and in
+        # FIT_DTYPE: float32 there keeps positions to ~1e-6 px and halves the memory traffic
+        # of the model and Jacobian, which is most of the detector's time
+        X, Y = (X - ctr[:, :1]).astype(FIT_DTYPE), (Y - ctr[:, 1:]).astype(FIT_DTYPE)
+        I = I.astype(FIT_DTYPE)
+        cl = c - ctr
+        dx, dy = X - cl[:, :1].astype(FIT_DTYPE), Y - cl[:, 1:].astype(FIT_DTYPE)
         if robust and pass_ > 0:
             # Cauchy weights from the residuals of the previous fit, re-evaluated here
             Pp = np.zeros((K, _NP))
-            Pp[:, 0:2], Pp[:, 2], Pp[:, 3], Pp[:, 4], Pp[:, 5:] = c, th1, th2, ls, lin_prev
-            Mp, _ = _saddle_model(Pp, X, Y, X - c0[:, :1], Y - c0[:, 1:], False)
+            Pp[:, 0:2], Pp[:, 2], Pp[:, 3], Pp[:, 4], Pp[:, 5:] = cl, th1, th2, ls, lin_prev
+            c0l = (c0 - ctr).astype(FIT_DTYPE)
+            Mp, _ = _saddle_model(Pp, X, Y, X - c0l[:, :1], Y - c0l[:, 1:], False)
             rp = I - Mp
             scale = 1.4826 * np.median(np.abs(rp) + np.where(Wt > 0, 0.0, np.inf), axis=1, keepdims=True)
             scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.inf)
             Wt = Wt / (1.0 + (rp / (3.0 * scale)) ** 2)
         # only the pixels some window weights: (K, P) -> (K, P') with P' the largest count
-        Wt, X, Y, I, dx, dy = _compact(Wt, X, Y, I, dx, dy)
+        Wt, X, Y, I, dx, dy = _compact(Wt.astype(FIT_DTYPE), X, Y, I, dx, dy)
         P = np.zeros((K, _NP))
-        P[:, 0:2], P[:, 2], P[:, 3], P[:, 4] = c, th1, th2, ls
+        P[:, 0:2], P[:, 2], P[:, 3], P[:, 4] = cl, th1, th2, ls
         _, J = _saddle_model(P, X, Y, dx, dy, True)
         L = J[:, 5:]
         H, g = _normal_eq(L, Wt, I)
@@ -682,7 +716,7 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         P[:, 5:] = np.linalg.solve(H, g[..., None])[..., 0]
         M, J = _saddle_model(P, X, Y, dx, dy, True)
         res = I - M
-        cost = np.sum(Wt * res * res, axis=1)
+        cost = np.sum(Wt * res * res, axis=1, dtype=np.float64)
         lam = np.full(K, 1e-3)
         act = np.arange(K)  # corners still moving (a corner whose step is < 1e-4 px stops)
         log_rad = np.log(np.maximum(rad, 1.0))
@@ -703,14 +737,15 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
             Pn[:, 4] = np.clip(Pn[:, 4], LOG_SIGMA_MIN, log_rad[act])
             Mn, Jn = _saddle_model(Pn, Xa, Ya, dxa, dya, True)
             rn = I[act] - Mn
-            cn = np.sum(Wa * rn * rn, axis=1)
+            cn = np.sum(Wa * rn * rn, axis=1, dtype=np.float64)
             better = np.isfinite(cn) & (cn < cost[act])
             b = act[better]
             P[b], J[b], res[b], cost[b] = Pn[better], Jn[better], rn[better], cn[better]
             lam[act] = np.where(better, la * 0.3, la * 10.0)
-            act = act[~(np.abs(delta[:, :2]).max(1) < 1e-4)]
+            act = act[~(np.abs(delta[:, :2]).max(1) < (PASS0_STEP_PX if pass_ < passes - 1 else 1e-4))]
             if act.size == 0:
                 break
+        P[:, :2] += ctr  # back to image px
         sigma = np.exp(P[:, 4])
         moved = np.linalg.norm(P[:, :2] - p0, axis=1)
         lim = radius if spacing is None else np.minimum(radius, np.asarray(spacing, float))
@@ -912,17 +947,40 @@ def detect_checkerboard(
 
 
 def _contrast_at(grey: np.ndarray, corners: np.ndarray, rad: np.ndarray) -> float:
-    """Median Michelson contrast (p95 - p5) / (p95 + p5) in the corner windows."""
+    """Median Michelson contrast (p95 - p5) / (p95 + p5) in the corner windows (square
+    patches of half-width max(2, int(rad)) clipped to the image; all corners at once, the
+    percentiles interpolated linearly as np.percentile does)."""
     h, w = grey.shape
-    out = []
-    for (x, y), r in zip(corners, rad):
-        r = max(2, int(r))
-        x0, y0 = int(round(x)), int(round(y))
-        patch = grey[max(0, y0 - r): min(h, y0 + r + 1), max(0, x0 - r): min(w, x0 + r + 1)]
-        if patch.size >= 4:
-            p5, p95 = np.percentile(patch.astype(float), [5, 95])
-            out.append((p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0)
-    return float(np.median(out)) if out else 0.0
+    p = np.asarray(corners, float).reshape(-1, 2)
+    if not len(p):
+        return 0.0
+    r = np.maximum(2, np.asarray(rad, float).astype(int))
+    x0, y0 = np.rint(p[:, 0]).astype(int), np.rint(p[:, 1]).astype(int)
+    R = int(r.max())
+    oy, ox = (a.ravel() for a in np.mgrid[-R:R + 1, -R:R + 1])
+    X, Y = x0[:, None] + ox, y0[:, None] + oy
+    ok = ((np.abs(ox)[None] <= r[:, None]) & (np.abs(oy)[None] <= r[:, None])
+          & (X >= 0) & (X < w) & (Y >= 0) & (Y < h))
+    vals = np.where(ok, grey[np.clip(Y, 0, h - 1), np.clip(X, 0, w - 1)].astype(float), np.inf)
+    vals.sort(axis=1)
+    n = ok.sum(1)
+    keep = n >= 4
+    if not keep.any():
+        return 0.0
+    vals, n = vals[keep], n[keep]
+    rows = np.arange(len(n))
+
+    def pct(q: float) -> np.ndarray:
+        idx = q / 100.0 * (n - 1)
+        lo = np.floor(idx).astype(int)
+        hi = np.minimum(lo + 1, n - 1)
+        a, b, t = vals[rows, lo], vals[rows, hi], idx - lo
+        return np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)
+
+    p5, p95 = pct(5.0), pct(95.0)
+    s = p95 + p5
+    c = np.where(s > 0, (p95 - p5) / np.where(s > 0, s, 1.0), 0.0)
+    return float(np.median(c))
 
 
 # --- bias analysis -------------------------------------------------------------------------
