@@ -241,3 +241,80 @@ def detect_speed(sizes: dict[str, tuple[int, int]], n_images: dict[str, int], *,
             log(f"  detect speed {name}: {key} {res[key]['time_s']:.2f} s/image, err {res[key]['median_err_px']}")
         out[name] = res
     return out
+
+
+# --- one core, per image kind (issue 16) ----------------------------------------------------------
+
+def one_core_speed(folder, board_spec: str, *, n_views: int | None = None, repeats: int = 2) -> dict[str, Any]:
+    """Seconds per image of tofcal's detector and of ``findChessboardCornersSB`` (EXHAUSTIVE |
+    NORMALIZE_IMAGE on the min-max 8-bit image: the OpenCV-only user's first try) on the
+    colour and IR images of one synthetic set, OpenCV at one thread (one core), best of
+    ``repeats`` per image: wall time and CPU time (process_time: on a shared machine the
+    work without the waiting for a core). Ratios tofcal / SB of the sums, found counts and
+    tofcal's median / p95 corner error against the true projections.
+    """
+    import cv2
+
+    from tofcal.board import Board
+    from tofcal.capture import load_capture_set, read_image
+    from tofcal.detect.checkerboard import detect_checkerboard
+
+    from .solvers import _minmax8
+
+    board = Board.parse(board_spec)
+    cs = load_capture_set(folder)
+    tv = {v["view"]: v for v in read_truth(folder)["views"]}
+    views = cs.views[:n_views] if n_views else cs.views
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+
+    def best(fn):
+        wall = cpu = float("inf")
+        out = None
+        for _ in range(max(1, repeats)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn()
+            wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+        return wall, cpu, out
+
+    def sb(img8):
+        cv2.setRNGSeed(0x7f4a)
+        ok, c = cv2.findChessboardCornersSB(img8, board.pattern_size,
+                                            flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        return ok
+
+    out: dict[str, Any] = {"set": str(folder), "n_views": len(views), "repeats": repeats}
+    try:
+        for cam, key in (("rgb", "rgb_points_px"), ("ir", "tof_points_px")):
+            tw, tc, sw, sc, errs, n_sb, size = [], [], [], [], [], 0, None
+            for v in views:
+                p = v.path(cam)
+                if p is None:
+                    continue
+                img = read_image(p)
+                size = [int(img.shape[1]), int(img.shape[0])]
+                w, c, det = best(lambda: detect_checkerboard(img, board, camera=cam, view=v.stem))
+                tw.append(w)
+                tc.append(c)
+                if det.found:
+                    true = np.asarray(tv[v.stem][key], float)[np.asarray(det.ids, int)]
+                    errs.append(np.linalg.norm(det.points_px - true, axis=1))
+                img8 = _minmax8(img)
+                w, c, ok = best(lambda: sb(img8))
+                sw.append(w)
+                sc.append(c)
+                n_sb += bool(ok)
+            if not tw:
+                continue
+            e = np.concatenate(errs) if errs else np.zeros(0)
+            out[cam] = {"size": size, "n": len(tw), "found": len(errs), "sb_found": n_sb,
+                        "time_s": float(np.mean(tw)), "cpu_s": float(np.mean(tc)),
+                        "sb_time_s": float(np.mean(sw)), "sb_cpu_s": float(np.mean(sc)),
+                        "ratio_wall": float(np.sum(tw) / np.sum(sw)), "ratio_cpu": float(np.sum(tc) / np.sum(sc)),
+                        "median_err_px": float(np.median(e)) if e.size else None,
+                        "p95_err_px": float(np.percentile(e, 95)) if e.size else None}
+            log(f"  one core {cam}: tofcal {out[cam]['time_s']:.3f} s/image (CPU {out[cam]['cpu_s']:.3f}), "
+                f"SB {out[cam]['sb_time_s']:.3f} (CPU {out[cam]['sb_cpu_s']:.3f})")
+    finally:
+        cv2.setNumThreads(n_threads)
+    return out

@@ -155,6 +155,20 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
                      note="detect + solve + report vs the faster working OpenCV-only variant "
                           f"({e2e.get('opencv_variant') or 'none worked'}: its detection + calibrateCamera x2 + "
                           "stereoCalibrate + depth fit)"))
+    # --- issue 16: speed ---------------------------------------------------------------------------
+    rows.append(_row("`calibrate stereo` (detect + solve) / OpenCV pipeline time, same set", "16",
+                     e2e.get("calibrate_ratio"), "<= 0.5", lambda x: x <= 0.5, fmt="{:.2f}",
+                     note="the report stage is `tofcal report`, not part of `calibrate stereo` (with it: "
+                          f"{_fmt(e2e.get('ratio'))}); the OpenCV-only pipeline makes no report"))
+    oc = results.get("detect_one_core", {})
+    for cam, name, lim in (("rgb", "colour", 0.15), ("ir", "IR", 0.05)):
+        d = oc.get(cam) or {}
+        size = "x".join(str(x) for x in d.get("size", [])) or "?"
+        rows.append(_row(f"detection time per {size} {name} image, one core", "16", d.get("time_s"),
+                         f"<= {lim} s", lambda x, lim=lim: x <= lim, fmt="{:.3f} s",
+                         note=(f"CPU {_fmt(d.get('cpu_s'))} s; tofcal / SB {_fmt(d.get('ratio_wall'))} "
+                               f"(CPU {_fmt(d.get('ratio_cpu'))}); median err {_fmt(d.get('median_err_px'))} px, "
+                               f"found {d.get('found')}/{d.get('n')}") if d else "not in this run"))
     mem = results.get("memory", {})
     g = mem.get("growth_mib_per_view")
     held = mem.get("held_per_view_mib", {})

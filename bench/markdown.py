@@ -226,6 +226,25 @@ def _detection(results: dict[str, Any]) -> list[str]:
                     t.append([f"{name} ({s['size'][0]}x{s['size'][1]})", src, d["label"], _f(b["time_s"], "{:.3f}"),
                               f"{b['found']}/{b['n']}", _f(b["median_err_px"], "{:.4f}")])
         L += _table(["image", "source", "detector", "time (s/image)", "found", "median err (px)"], t)
+    oc = results.get("detect_one_core")
+    if oc:
+        L += ["### Detection time per image on one core (issue 16)", "",
+              f"The colour and IR images of the first main set ({oc['n_views']} views), OpenCV at one thread, "
+              f"best of {oc['repeats']} per image: wall time, and CPU time (the work without the waiting for a "
+              "core when the machine is shared). The anchor: findChessboardCornersSB (EXHAUSTIVE | "
+              "NORMALIZE_IMAGE, min-max 8-bit) on the same images; its found count is OpenCV's.", ""]
+        t = []
+        for cam, label in (("rgb", "colour"), ("ir", "IR")):
+            d = oc.get(cam)
+            if not d:
+                continue
+            t.append([f"{label} {d['size'][0]}x{d['size'][1]}", _f(d["time_s"], "{:.3f}"), _f(d["cpu_s"], "{:.3f}"),
+                      _f(d["sb_time_s"], "{:.3f}"), _f(d["sb_cpu_s"], "{:.3f}"), _f(d["ratio_wall"], "{:.2f}"),
+                      _f(d["ratio_cpu"], "{:.2f}"), f"{d['found']}/{d['n']}", f"{d['sb_found']}/{d['n']}",
+                      _f(d["median_err_px"], "{:.4f}"), _f(d["p95_err_px"], "{:.3f}")])
+        L += _table(["images", "tofcal (s/image)", "tofcal CPU (s)", "SB (s/image)", "SB CPU (s)",
+                     "tofcal / SB (wall)", "tofcal / SB (CPU)", "tofcal found", "SB found",
+                     "tofcal median err (px)", "tofcal p95 err (px)"], t)
     return L
 
 
@@ -255,14 +274,14 @@ def _timing(tm: dict[str, Any]) -> list[str]:
                        [f"OpenCV-only pipeline ({e.get('opencv_variant') or 'failed'}: its detection + calibrateCamera x2 "
                         f"+ stereoCalibrate + depth fit; the faster working variant)", _f(e.get("opencv_total_s"), "{:.2f}")],
                        ["**ratio tofcal / OpenCV**", _f(e.get("ratio"), "{:.2f}")],
-                       ["ratio without the report stage (detect + solve) / OpenCV",
-                        _f(e["tofcal_without_report_s"] / e["opencv_total_s"]
-                           if e.get("tofcal_without_report_s") and e.get("opencv_total_s") else None, "{:.2f}")]])
+                       ["ratio without the report stage (detect + solve: what `tofcal calibrate stereo` runs; "
+                        "the OpenCV-only pipeline makes no report either) / OpenCV",
+                        _f(e.get("calibrate_ratio"), "{:.2f}")]])
     per = tm.get("end_to_end_per_seed", [])
     if len(per) > 1:
-        L += _table(["seed", "tofcal total (s)", "OpenCV (s)", "ratio"],
+        L += _table(["seed", "tofcal total (s)", "OpenCV (s)", "ratio", "ratio without the report"],
                     [[str(p["config"]["seed"]), _f(p["tofcal_total_s"], "{:.2f}"), _f(p["opencv_total_s"], "{:.2f}"),
-                      _f(p["ratio"], "{:.2f}")] for p in per])
+                      _f(p["ratio"], "{:.2f}"), _f(p.get("calibrate_ratio"), "{:.2f}")] for p in per])
     rep = tm.get("report_stage_s")
     if rep:
         L += [f"Report stage: summary {_f(rep['summary'], '{:.2f}')} s, {rep['n_plots']} plots "

@@ -146,6 +146,10 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "detection_speed"):
             log("detection speed")
             results["detect_speed"] = detection.detect_speed(plan["speed"]["sizes"], plan["speed"]["n_images"])
+            if cfgs["main"]:
+                from bench.common import set_dir
+
+                results["detect_one_core"] = detection.one_core_speed(set_dir(cfgs["main"][0]), cfgs["main"][0].board)
 
     if "timing" in sections and rows["main"]:
         with timed(sec_t, "timing"):

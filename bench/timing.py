@@ -52,10 +52,14 @@ def end_to_end(row: dict[str, Any], report_s: float | None) -> dict[str, Any]:
     # the faster OpenCV-only variant that produced a calibration (the conservative choice)
     cvs = {m: ts.get(f"solve_{m}") for m in ("opencv", "opencv_flags") if row["stereo"].get(m, {}).get("ok")}
     cv = min(cvs.values()) if cvs else None
+    without = (stages["detect"] + stages["solve"]) if (stages["detect"] and stages["solve"]) else None
     return {"set": row["set"], "config": row["config"], "stages_s": stages, "tofcal_total_s": total,
             "opencv_total_s": cv, "opencv_variant": min(cvs, key=cvs.get) if cvs else None,
             "opencv_variants_s": cvs, "ratio": (total / cv) if (total and cv) else None,
-            "tofcal_without_report_s": (stages["detect"] + stages["solve"]) if stages["solve"] else None}
+            "tofcal_without_report_s": without,
+            # `tofcal calibrate stereo` is detect + solve (+ writing calib.json): it makes no report,
+            # and neither does the OpenCV-only pipeline (issue 16's end-to-end ratio)
+            "calibrate_ratio": (without / cv) if (without and cv) else None}
 
 
 def scaling(rows: list[dict[str, Any]], *, key: str) -> list[dict[str, Any]]:

@@ -233,7 +233,8 @@ def _side_alternation(img8: np.ndarray, H: np.ndarray, cs: np.ndarray, rs: np.nd
     h, w = img8.shape[:2]
     if np.any(px < 0) or np.any(px[:, 0] > w - 1) or np.any(px[:, 1] > h - 1):
         return None
-    vals = cv2.remap(img8.astype(np.float32), px[:, 0:1].astype(np.float32).reshape(-1, 1),
+    img = img8 if img8.dtype == np.float32 else img8.astype(np.float32)
+    vals = cv2.remap(img, px[:, 0:1].astype(np.float32).reshape(-1, 1),
                      px[:, 1:2].astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR).reshape(len(cs), len(offs))
     sign = np.where((np.floor(cs) + np.floor(rs)) % 2 == 0, 1.0, -1.0)
     v = vals.mean(axis=1)
@@ -275,6 +276,7 @@ def grid_continues(img8: np.ndarray, corners: np.ndarray, cols: int, rows: int, 
         ((np.full_like(ridx, cols - 0.5), ridx), (np.full_like(ridx, cols + 0.5), ridx)),
     ]
     judged = flat = 0
+    img8 = img8.astype(np.float32)  # once for the up to 8 samplings below
     for (bc, br), (oc, orr) in sides:
         a_border = _side_alternation(img8, H, bc, br)
         if a_border is None:
@@ -670,6 +672,7 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         sin_uv = np.abs(u_avg[:, 0] * v_avg[:, 1] - u_avg[:, 1] * v_avg[:, 0]) / (n_u * n_v)
         side_len = np.linalg.norm(steps, axis=2)  # (K, 4)
         extent = np.minimum(side_len.max(1) * 1.5, radius)
+    lin_prev, c0 = np.zeros((K, 6)), c  # the previous pass's linear terms and window centre
     for pass_ in range(passes):
         R = int(np.ceil(rad.max() if steps is None else extent.max()))
         oy, ox = np.mgrid[-R:R + 1, -R:R + 1]
@@ -679,7 +682,7 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         X = ctr[:, :1] + ox[None]
         Y = ctr[:, 1:] + oy[None]
         inside = (X >= 0) & (X <= w - 1) & (Y >= 0) & (Y <= h - 1)
-        I = img[np.clip(Y, 0, h - 1).astype(int), np.clip(X, 0, w - 1).astype(int)].astype(float)
+        I = img[np.clip(Y, 0, h - 1).astype(int), np.clip(X, 0, w - 1).astype(int)].astype(FIT_DTYPE)
         r2 = (X - c[:, :1]) ** 2 + (Y - c[:, 1:]) ** 2
         if steps is None:
             Wt = np.clip(1.0 - r2 / rad[:, None] ** 2, 0.0, None) ** WEIGHT_POWER * inside
@@ -692,7 +695,6 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         # FIT_DTYPE: float32 there keeps positions to ~1e-6 px and halves the memory traffic
         # of the model and Jacobian, which is most of the detector's time
         X, Y = (X - ctr[:, :1]).astype(FIT_DTYPE), (Y - ctr[:, 1:]).astype(FIT_DTYPE)
-        I = I.astype(FIT_DTYPE)
         cl = c - ctr
         dx, dy = X - cl[:, :1].astype(FIT_DTYPE), Y - cl[:, 1:].astype(FIT_DTYPE)
         if robust and pass_ > 0:

@@ -379,6 +379,10 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
             advance()
 
     futs: dict[Any, tuple[str, str, str]] = {}
+    import cv2
+
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # this process is one of the n_jobs detecting at once, like each worker
     try:
         with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as ex:
             while queue or futs:
@@ -402,6 +406,8 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
         for task in queue:
             if (task[2], task[1]) not in results:
                 run_here(task)
+    finally:
+        cv2.setNumThreads(n_threads)
 
 
 def _worker_init() -> None:

@@ -38,6 +38,8 @@ DIST_NAMES = {"opencv5": ("k1", "k2", "p1", "p2", "k3"),
               "opencv8": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
               "fisheye": ("k1", "k2", "k3", "k4")}
 CAMERA_KINDS = ("color", "tof")
+#: relative cost decrease at which a weight-estimation pass stops (the final solve: 1e-12)
+PASS_FTOL = 1e-8
 
 
 # --- inputs ------------------------------------------------------------------------------------
@@ -732,7 +734,10 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
     info_lm = None
     for pass_no in range(5):
         w = {k: 1.0 / sig[k] for k in sig}
-        st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=opt.max_iterations)
+        # the weight passes only feed the residual sigmas (re-estimated to 2 %) and the outlier
+        # test: a relative cost decrease of PASS_FTOL is converged enough for them; the final
+        # solve below runs to the full tolerance from there
+        st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=opt.max_iterations, ftol=PASS_FTOL)
         if not info_lm.converged:
             raise SolveError(f"{'stereo' if len(names) == 2 else 'rig'} solve did not converge: {info_lm.message} "
                              f"(last cost {info_lm.cost:.6g}, initial {info_lm.initial_cost:.6g})")
