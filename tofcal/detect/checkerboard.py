@@ -530,8 +530,9 @@ _C = float(2.0 / np.sqrt(np.pi))
 LOG_SIGMA_MIN = float(np.log(0.25))
 _NP = 11  # cx cy th1 th2 log_sigma | m gx gy A ax ay
 # a corner leaves the LM loop once its step is below 1e-4 px; in the passes before the last
-# (which only place the next pass's window and robust weights) below this
-PASS0_STEP_PX = 1e-2
+# (which only place the next pass's window and robust weights) below this. A step-size test:
+# 1e-2 px stopped slowly converging corners of small real IR (poveryang-tof100) too early
+PASS0_STEP_PX = 1e-3
 FIT_DTYPE = np.float32  # the saddle fit's pixel arithmetic (refine_saddle)
 
 
