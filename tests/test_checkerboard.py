@@ -141,6 +141,77 @@ def test_resampled_coordinates_map_back_exactly():
         np.testing.assert_allclose(original_from_resampled(up, f, f), p, atol=1e-12)
 
 
+# --- the saddle fit's arithmetic (issue 16: speed) ------------------------------------------
+
+def test_fast_erf_and_the_saddle_jacobian():
+    """The erf from exp(-z^2) (A&S 7.1.26) is within its published 1.5e-7 of scipy's and odd;
+    the saddle model's Jacobian agrees with central differences in float64."""
+    from scipy.special import erf
+
+    from tofcal.detect import checkerboard as cb
+
+    z = np.linspace(-8.0, 8.0, 40001)
+    e = cb._erf_q(z, np.exp(-z * z))
+    assert np.max(np.abs(e - erf(z))) <= 1.5e-7
+    np.testing.assert_array_equal(e, -cb._erf_q(-z, np.exp(-z * z)))
+    rng = np.random.default_rng(2)
+    X, Y = rng.uniform(-8, 8, (3, 200)), rng.uniform(-8, 8, (3, 200))
+    P = np.zeros((3, 11))
+    P[:, 0:2] = rng.uniform(-0.5, 0.5, (3, 2))
+    P[:, 2], P[:, 3], P[:, 4] = rng.uniform(0, 3, 3), rng.uniform(3, 6, 3), np.log(rng.uniform(0.6, 2, 3))
+    P[:, 5:] = rng.uniform(-1, 1, (3, 6)) * [100, 2, 2, 60, 1, 1]
+    _, J = cb._saddle_model(P, X, Y, X - 0.3, Y + 0.2, True)
+    for i in range(11):
+        h = 1e-6 * max(1.0, abs(P[0, i]))
+        Pp, Pm = P.copy(), P.copy()
+        Pp[:, i] += h
+        Pm[:, i] -= h
+        fd = (cb._saddle_model(Pp, X, Y, X - 0.3, Y + 0.2, False)[0]
+              - cb._saddle_model(Pm, X, Y, X - 0.3, Y + 0.2, False)[0]) / (2 * h)
+        # the approximate erf's derivative differs from the exact Gaussian by <= ~1e-6 of
+        # the amplitude; central differences in float64 add ~1e-8 relative
+        np.testing.assert_allclose(J[:, i], fd, rtol=0, atol=2e-5 * (1 + np.abs(fd).max()))
+
+
+def test_float32_saddle_fit_matches_float64():
+    """The fit in float32 (each window's own frame) gives the float64 corners to 1e-4 px (the
+    LM's last step limit; float32 resolves ~1e-6 px at window offsets <= 15 px), far below the
+    0.01-0.05 px the detector reaches (noise-free IR view, every corner)."""
+    from tofcal.detect import checkerboard as cb
+
+    img, _ = _views(IR_CAM, 1, 5, ss=8, blur=0.5, noise=0.0)[0]
+    ir = to_ir16(img)
+    d32 = detect_checkerboard(ir, BOARD, camera="ir")
+    saved = cb.FIT_DTYPE
+    try:
+        cb.FIT_DTYPE = np.float64
+        d64 = detect_checkerboard(ir, BOARD, camera="ir")
+    finally:
+        cb.FIT_DTYPE = saved
+    assert d32.found and d64.found
+    assert np.max(np.linalg.norm(d32.points_px - d64.points_px, axis=1)) < 1e-4
+
+
+def test_contrast_figure_is_the_per_window_percentiles():
+    """_contrast_at (all windows at once) equals np.percentile window by window."""
+    from tofcal.detect.checkerboard import _contrast_at
+
+    rng = np.random.default_rng(4)
+    for k in range(20):
+        h, w = rng.integers(20, 120, 2)
+        g = rng.integers(0, 65535 if k % 2 else 255, (h, w)).astype(np.uint16 if k % 2 else np.uint8)
+        c = np.column_stack([rng.uniform(-0.5, w - 0.5, 30), rng.uniform(-0.5, h - 0.5, 30)])
+        rad = rng.uniform(0.5, 12, 30)
+        ref = []
+        for (x, y), r in zip(c, rad):
+            r = max(2, int(r))
+            x0, y0 = int(round(x)), int(round(y))
+            patch = g[max(0, y0 - r): y0 + r + 1, max(0, x0 - r): x0 + r + 1].astype(float)
+            p5, p95 = np.percentile(patch, [5, 95])
+            ref.append((p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0)
+        assert _contrast_at(g, c, rad) == pytest.approx(float(np.median(ref)), rel=1e-12, abs=1e-15)
+
+
 # --- accuracy and bias on rendered images --------------------------------------------------
 
 def _views(cam, n, seed, *, ss, blur, noise):
