@@ -410,21 +410,34 @@ def _detect_parallel(todo: list[tuple[str, str, str]], n_jobs: int, board: Board
     process does the rest.
     """
     from collections import deque
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
     import multiprocessing as mp
 
     queue = deque(todo)
     ctx = mp.get_context("spawn")  # no fork of a threaded parent (OpenCV, rich)
     n_workers = n_jobs - 1
     ahead = 2 * n_workers  # tasks queued in the pool, so a worker never waits for this one
-    workers_start: bool | None = None  # unknown until a worker has returned a result
 
     def submit_args(task):
         path, cam, view = task
         return (path, cam, view, board.spec, options, amp_for.get(view) if cam == "depth" else None,
                 kinds.get(cam))
 
+    import cv2
+
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # this process is one of the n_jobs detecting at once, like each worker
+    try:
+        _pool_loop(queue, ctx, n_workers, ahead, submit_args, run_here, results, advance)
+    finally:
+        cv2.setNumThreads(n_threads)
+
+
+def _pool_loop(queue, ctx, n_workers, ahead, submit_args, run_here, results, advance) -> None:
+    """The pool part of :func:`_detect_parallel` (see there)."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    workers_start: bool | None = None  # unknown until a worker has returned a result
     while queue:
         futs: dict[Any, tuple[str, str, str]] = {}
         try:

@@ -38,6 +38,8 @@ DIST_NAMES = {"opencv5": ("k1", "k2", "p1", "p2", "k3"),
               "opencv8": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
               "fisheye": ("k1", "k2", "k3", "k4")}
 CAMERA_KINDS = ("color", "tof")
+#: relative cost decrease at which a weight-estimation pass stops (the final solve: 1e-12)
+PASS_FTOL = 1e-8
 
 
 # --- inputs ------------------------------------------------------------------------------------
@@ -760,9 +762,11 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
     info_lm = None
     for pass_no in range(5):
         w = {k: 1.0 / sig[k] for k in sig}
-        st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=opt.max_iterations)
         # a pass before the last only estimates the weights (iteratively reweighted): it need
-        # not converge; the last solve below must
+        # not converge (the last solve below must), and a relative cost decrease of PASS_FTOL is
+        # converged enough for the residual sigmas (re-estimated to 2 %) and the outlier test;
+        # the final solve runs to the full tolerance from there
+        st, info_lm = P.solve_lm(st, data, lay, w, max_iterations=opt.max_iterations, ftol=PASS_FTOL)
         if not info_lm.converged and not (opt.per_view_weights and estimated):
             raise SolveError(f"{'stereo' if len(names) == 2 else 'rig'} solve did not converge: {info_lm.message} "
                              f"(last cost {info_lm.cost:.6g}, initial {info_lm.initial_cost:.6g})")
