@@ -40,7 +40,6 @@ FAST_LARGE_PIXELS = 2_000_000     # images above this are searched on a downscal
 FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
-IR_NATIVE_FIRST_WIDTH = 200      # IR wider than this (up to 400 px) tries lcn@1x before lcn@2x
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
 MIN_ALTERNATION = 0.9             # cell_alternation below this: a grid laid across the squares
 GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
@@ -197,8 +196,6 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
     if camera == "ir" and w <= 400:
         out = [("sb", "lcn", 2.0), ("sb", "stretch", float(IR_UPSAMPLE)), ("sb", "lcn", 1.0),
                ("sb", "stretch", 1.0)]
-        if w > IR_NATIVE_FIRST_WIDTH:
-            out.insert(0, out.pop(2))  # lcn@1x first
         if w <= 200:
             out.append(("sb", "stretch", 4.0))
         return out + [("sb", "lcn", float(IR_UPSAMPLE)), ("classic", "stretch", float(IR_UPSAMPLE)),
