@@ -112,7 +112,8 @@ def _noise_free_raw(cfg, out: Path) -> None:
     offset B of every ToF pixel (the same frames rendered without noise, decoded), from which
     the noise limit of the injected noise is computed."""
     from tofcal.synth import sample_poses, true_rig
-    from tofcal.synth_raw import RawSpec, render_raw_board
+    from tofcal.synth import render_raw_board
+    from tofcal.synth_raw import RawSpec
 
     spec = RawSpec()
     rig = true_rig(cfg)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .board import Board
 from .camera import LENS_MODELS
-from .capture import CaptureSet, load_capture_set
+from .capture import CaptureSet, board_for, load_capture_set
 from .errors import InputError, SolveError, UsageError
 from .priors import load_priors
 
@@ -333,25 +333,6 @@ def _calibrate_rig_once(capture_set, board, options: RigJobOptions, *, progress:
     d["solve"]["capture_set"] = str(root)
     d["solve"]["excluded_by_user"] = list(opt.exclude)
     return RigCalibration(res, d, cs, ds, list(notes), list(res.warnings))
-
-
-def board_for(spec: str | None, capture_root: Path | None = None) -> Board:
-    """The board from ``spec`` (--board), else from ``capture_root``/rig.toml; InputError if
-    neither gives one (naming the rig.toml and any unknown keys in it)."""
-    if spec:
-        return Board.parse(spec)
-    from .capture import read_rig_toml
-
-    where = (Path(capture_root) / "rig.toml") if capture_root is not None else Path("SET/rig.toml")
-    has = ""
-    if capture_root is not None and where.is_file():
-        cfg = read_rig_toml(where)
-        if cfg.board:
-            return Board.parse(cfg.board)
-        typos = ", ".join(repr(k) for k in cfg.unknown)
-        has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
-    raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
-                     f"{where}{has}")
 
 
 # --- tofcal calibrate stereo ------------------------------------------------------------------

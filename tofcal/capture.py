@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .board import Board
 from .errors import InputError
 
 IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".pnm",
@@ -544,3 +545,20 @@ def file_signature(view: View, cameras: tuple[str, ...]) -> tuple:
         except OSError:
             sig.append((cam, str(p), None, None))
     return tuple(sig)
+
+
+def board_for(spec: str | None, capture_root: Path | None = None) -> Board:
+    """The board from ``spec`` (--board), else from ``capture_root``/rig.toml; InputError if
+    neither gives one (naming the rig.toml and any unknown keys in it)."""
+    if spec:
+        return Board.parse(spec)
+    where = (Path(capture_root) / "rig.toml") if capture_root is not None else Path("SET/rig.toml")
+    has = ""
+    if capture_root is not None and where.is_file():
+        cfg = read_rig_toml(where)
+        if cfg.board:
+            return Board.parse(cfg.board)
+        typos = ", ".join(repr(k) for k in cfg.unknown)
+        has = " (it has no 'board' key" + (f"; unknown keys: {typos}" if typos else "") + ")"
+    raise InputError(f"no board given: pass --board SPEC (e.g. checkerboard:9x6:40) or set 'board' in "
+                     f"{where}{has}")

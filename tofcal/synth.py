@@ -31,6 +31,7 @@ import numpy as np
 from .board import Board
 from .camera import CameraModel
 from .errors import InputError
+from .synth_optics import blur as _blur, vignette as _vignette
 from .rig import DepthModel, Rig
 
 # Reference geometry: the default checkerboard's printed area (10 x 7 squares of 40 mm)
@@ -649,22 +650,6 @@ def _board_window(xs: np.ndarray, ys: np.ndarray, R: np.ndarray, t: np.ndarray, 
             slice(max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)))
 
 
-def _vignette(size: tuple[int, int], strength: float) -> np.ndarray:
-    """(h, w) multiplicative falloff 1 - strength * r^2, r = 1 at the image corner."""
-    w, h = size
-    u, v = np.meshgrid((np.arange(w) - (w - 1) / 2) / ((w - 1) / 2),
-                       (np.arange(h) - (h - 1) / 2) / ((h - 1) / 2))
-    return 1.0 - strength * (u * u + v * v) / 2.0
-
-
-def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
-    import cv2
-
-    if sigma <= 0:
-        return img
-    return cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
-
-
 _RGB_ALBEDO = {"white": 0.88, "black": 0.05, "plate": 0.85}
 _WALL_BGR = np.array([0.36, 0.40, 0.45])  # a slightly warm grey wall
 _LIGHT_DIR = np.array([-0.35, -0.55, -1.0]) / np.linalg.norm([-0.35, -0.55, -1.0])  # towards the light
@@ -1024,13 +1009,24 @@ def raw_truth_entry(spec) -> dict[str, Any]:
             "encoded_distance": "depth_model.measured_from_true(true radial distance)"}
 
 
+def render_raw_board(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
+                     R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg, spec,
+                     rng: np.random.Generator | None, *, depth_model: DepthModel
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(raw (4 F, h, w) uint16, true radial distance (h, w) float32 mm, mixed (h, w) bool) of the
+    board at its pose (see the module docstring); rng None: no noise."""
+    from .synth_raw import render_raw_bands
+
+    bands = board_tof_bands(camera, R_ref_cam, t_ref_cam_mm, R_ref_board, t_ref_board_mm, cfg)
+    return render_raw_bands(bands, camera, cfg, spec, rng, depth_model=depth_model)
+
+
 def _write_raw_view(out_dir: Path, stem: str, tof: CameraModel, R_ref_tof: np.ndarray, t_ref_tof_mm: np.ndarray,
                     R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg: SynthConfig, spec,
                     files: dict[str, str], *, view: int, depth_model: DepthModel) -> None:
     """raw/<stem>.npy and its truth (tofcal.synth_raw) of the ToF camera ``tof`` (its pose in
     the reference frame) for the board pose of view ``view``; noise from the stream
     (seed, 300, view)."""
-    from .synth_raw import render_raw_board
 
     rng = np.random.default_rng([cfg.seed, 300, view]) if cfg.noise else None
     frames, radial, mixed = render_raw_board(tof, R_ref_tof, t_ref_tof_mm, R_ref_board, t_ref_board_mm, cfg, spec,

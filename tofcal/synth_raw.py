@@ -54,26 +54,14 @@ class RawSpec:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
-def render_raw_board(camera: CameraModel, R_ref_cam: np.ndarray, t_ref_cam_mm: np.ndarray,
-                     R_ref_board: np.ndarray, t_ref_board_mm: np.ndarray, cfg, spec: RawSpec,
-                     rng: np.random.Generator | None, *, depth_model: DepthModel
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(raw (4 F, h, w) uint16, true radial distance (h, w) float32 mm, mixed (h, w) bool) of the
-    board at its pose (see the module docstring); rng None: no noise."""
-    from .synth import board_tof_bands
-
-    bands = board_tof_bands(camera, R_ref_cam, t_ref_cam_mm, R_ref_board, t_ref_board_mm, cfg)
-    return render_raw_bands(bands, camera, cfg, spec, rng, depth_model=depth_model)
-
-
 def render_raw_bands(bands, camera: CameraModel, cfg, spec: RawSpec, rng: np.random.Generator | None, *,
                      depth_model: DepthModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The raw frames, true radial distance and mixed pixels (as :func:`render_raw_board`) of
+    """The raw frames, true radial distance and mixed pixels (as :func:`tofcal.synth.render_raw_board`) of
     whatever ``bands`` traces: an iterable of (r0, r1, a, s, norm) per band of image rows, a
     (S, r1 - r0, w) the sub-samples' amplitude, s their z-depth (mm), norm the ray norms
     (:func:`tofcal.synth.board_tof_bands`, :func:`tofcal.synth_scene.scene_tof_bands`)."""
     from .depth.tof import C_MM_PER_S
-    from .synth import _blur, _vignette
+    from .synth_optics import blur as _blur, vignette as _vignette
 
     w, h = camera.image_size
     f = np.asarray(spec.frequencies_mhz, float) * 1e6

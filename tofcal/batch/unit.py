@@ -143,7 +143,8 @@ def _hook(uid: str) -> str | None:
 
 def _pipeline(task: dict[str, Any], unit_dir: Path, timings: dict[str, float]) -> dict[str, Any]:
     from ..board import Board
-    from ..calibrate import RigJobOptions, board_for, calibrate_rig
+    from ..calibrate import RigJobOptions, calibrate_rig
+    from ..capture import board_for
     from ..capture import load_capture_set
     from ..check.run import run_check
     from ..check.thresholds import resolve_thresholds

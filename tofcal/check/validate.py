@@ -220,7 +220,7 @@ def validate(calib: str | os.PathLike | dict[str, Any], capture_set, *, board=No
     the set's rig.toml). Raises InputError when nothing can be validated.
     """
     from ..board import Board
-    from ..calibrate import board_for
+    from ..capture import board_for
     from ..capture import CaptureSet, load_capture_set, read_depth
     from ..detect.stage import DetectionSet, detect_set
     from ..formats import load_any

@@ -62,7 +62,7 @@ def progress():
 
 def board_from_option(spec: str | None, capture_root: Path | None = None):
     """The board from --board, else from SET/rig.toml; InputError if neither gives one."""
-    from ..calibrate import board_for
+    from ..capture import board_for
 
     return board_for(spec, capture_root)
 
