@@ -35,6 +35,16 @@ def _distortion(lens_model: str):
     raise ValueError(f"unknown lens model {lens_model!r}; known: {', '.join(OPENCV_MODELS)}, fisheye")
 
 
+def model_intrinsics(model) -> np.ndarray:
+    """The kernel's ``intr`` vector (fx, fy, cx, cy, *dist) of a :class:`tofcal.camera.CameraModel`."""
+    return np.array([model.fx, model.fy, model.cx, model.cy, *model.dist], float)
+
+
+def model_lens(model) -> str:
+    """The kernel's ``lens_model`` of a CameraModel: "fisheye" or "opencv" (opencv5 / opencv8)."""
+    return "fisheye" if model.lens_model == "fisheye" else "opencv"
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """(M, 3) -> (M, 3, 3) cross-product matrices, ``skew(a) @ b == a x b``."""
     z = np.zeros(len(v))

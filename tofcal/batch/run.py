@@ -17,7 +17,6 @@ import hashlib
 import json
 import os
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -49,17 +48,10 @@ def load_gates(path: str | os.PathLike) -> BatchGates:
     ``fail_if_absolute = [...]``, ``[check]`` limits. InputError / UsageError, one line."""
     from ..check.thresholds import resolve_thresholds
     from ..report.baseline import load_baseline
-    from ..report.gates import parse_gate
+    from ..report.gates import parse_gate, read_toml
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: not valid TOML ({e})") from None
+    data = read_toml(path)
     known = {"baseline", "fail_if", "fail_if_absolute", "check"}
     extra = sorted(set(data) - known)
     if extra:

@@ -28,6 +28,7 @@ import numpy as np
 from ..camera import CameraModel
 from ..depth_model import DepthModel
 from ..errors import InputError
+from ..projection import model_intrinsics as _intr, model_lens as _lens
 
 
 @dataclass(frozen=True)
@@ -49,14 +50,6 @@ class RegisterOptions:
             raise InputError(f"register: visibility tolerance must be in (0, 1), got {self.visibility_tolerance}")
         if int(self.max_splat_px) < 1:
             raise InputError(f"register: max splat size must be at least 1 px, got {self.max_splat_px}")
-
-
-def _lens(model: CameraModel) -> str:
-    return "fisheye" if model.lens_model == "fisheye" else "opencv"
-
-
-def _intr(model: CameraModel) -> np.ndarray:
-    return np.array([model.fx, model.fy, model.cx, model.cy, *model.dist], float)
 
 
 @dataclass(frozen=True)

@@ -20,16 +20,9 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..errors import InputError
+from ..projection import model_intrinsics as _intr, model_lens as _lens
 
 FLOW_METHODS = ("dis", "farneback")
-
-
-def _lens(model: CameraModel) -> str:
-    return "fisheye" if model.lens_model == "fisheye" else "opencv"
-
-
-def _intr(model: CameraModel) -> np.ndarray:
-    return np.array([model.fx, model.fy, model.cx, model.cy, *model.dist], float)
 
 
 @dataclass(frozen=True)

@@ -89,17 +89,23 @@ def parse_gate(text: str) -> Gate:
                 signed=bool(plus))
 
 
-def read_gates_file(path: str | os.PathLike) -> list[str]:
-    """Gate strings from a TOML file: ``fail_if = ["rms_px>+10%", "t_mm>2"]``."""
+def read_toml(path: str | os.PathLike) -> dict[str, Any]:
+    """A TOML file as a dict; InputError naming the file when it is missing, unreadable or not TOML."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: cannot read ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML ({e})") from None
+
+
+def read_gates_file(path: str | os.PathLike) -> list[str]:
+    """Gate strings from a TOML file: ``fail_if = ["rms_px>+10%", "t_mm>2"]``."""
+    path = Path(path)
+    data = read_toml(path)
     gates = data.get("fail_if")
     if gates is None:
         raise InputError(f"{path}: missing field 'fail_if' (a list of gate strings such as \"rms_px>+10%\")")
