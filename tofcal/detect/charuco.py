@@ -365,20 +365,13 @@ def detect_coded(image: np.ndarray, board: Board, *, camera: str = "rgb", view: 
     """
     import cv2
 
-    from .checkerboard import _lcn_sigma, _resample, _scale_of, grid_attempts, local_contrast, prepare_image
+    from .checkerboard import (_lcn_sigma, _resample, _scale_of, grid_attempts, local_contrast, prepare_image,
+                               start_detection)
 
     if not board.coded:
         raise InputError(f"detect_coded needs a charuco or aprilgrid board, got a {board.kind} board")
-    if camera not in ("rgb", "ir"):
-        raise InputError(f"camera must be 'rgb' or 'ir', got {camera!r}")
-    if refine not in ("saddle", "none"):
-        raise InputError(f"refine must be 'saddle' or 'none', got {refine!r}")
-    source = image_path or (f"{camera} view {view}" if view else f"{camera} image")
-    t0 = time.perf_counter()
-    a = np.asarray(image)
-    size = (int(a.shape[1]), int(a.shape[0])) if a.ndim >= 2 else (0, 0)
-    det = Detection(view=view, camera=camera, found=False, image_size=size, image_path=image_path,
-                    image_sha256=image_sha256)
+    source, t0, a, det = start_detection(image, camera=camera, refine=refine, view=view, image_path=image_path,
+                                         image_sha256=image_sha256)
     try:
         grey, g8, stats = prepare_image(a, camera=camera, source=source, enhance=enhance)
     except InputError as e:

@@ -829,6 +829,23 @@ def _spec_hint(img8: np.ndarray, board: Board, attempts: list[tuple[str, str, fl
     return ""
 
 
+def start_detection(image: np.ndarray, *, camera: str, refine: str, view: str, image_path: str,
+                    image_sha256: str) -> tuple[str, float, np.ndarray, Detection]:
+    """The common start of a board detector: the options checked (InputError), then (the name
+    of the image in messages, the start time, the image as an array, a not-found Detection)."""
+    if camera not in ("rgb", "ir"):
+        raise InputError(f"camera must be 'rgb' or 'ir', got {camera!r}")
+    if refine not in ("saddle", "none"):
+        raise InputError(f"refine must be 'saddle' or 'none', got {refine!r}")
+    source = image_path or (f"{camera} view {view}" if view else f"{camera} image")
+    t0 = time.perf_counter()
+    a = np.asarray(image)
+    size = (int(a.shape[1]), int(a.shape[0])) if a.ndim >= 2 else (0, 0)
+    det = Detection(view=view, camera=camera, found=False, image_size=size,
+                    image_path=image_path, image_sha256=image_sha256)
+    return source, t0, a, det
+
+
 def detect_checkerboard(
     image: np.ndarray,
     board: Board,
@@ -860,16 +877,8 @@ def detect_checkerboard(
     """
     if board.kind != "checkerboard":
         raise InputError(f"detect_checkerboard needs a checkerboard, got a {board.kind} board")
-    if camera not in ("rgb", "ir"):
-        raise InputError(f"camera must be 'rgb' or 'ir', got {camera!r}")
-    if refine not in ("saddle", "none"):
-        raise InputError(f"refine must be 'saddle' or 'none', got {refine!r}")
-    source = image_path or (f"{camera} view {view}" if view else f"{camera} image")
-    t0 = time.perf_counter()
-    a = np.asarray(image)
-    size = (int(a.shape[1]), int(a.shape[0])) if a.ndim >= 2 else (0, 0)
-    det = Detection(view=view, camera=camera, found=False, image_size=size,
-                    image_path=image_path, image_sha256=image_sha256)
+    source, t0, a, det = start_detection(image, camera=camera, refine=refine, view=view, image_path=image_path,
+                                         image_sha256=image_sha256)
     try:
         grey, g8, stats = prepare_image(a, camera=camera, source=source, enhance=enhance)
     except InputError as e:

@@ -935,16 +935,25 @@ def _refine_all(s: np.ndarray, blobs: list[_Blob], board: Board, kind: str,
     return out, contrast, ok, fallbacks, wall_gradient
 
 
-def _weighted_cov(s: np.ndarray, c: np.ndarray, cov: np.ndarray, ring: tuple[float, float]):
-    """Second moments (2, 2) of the soft hole membership around c (plate level a plane
-    fitted to the ring, hole level the core median, window halfway to the ring), or None."""
-    h, w = s.shape
-    Ci = np.linalg.inv(cov)
+def _ellipse_window(shape: tuple[int, ...], c: np.ndarray, cov: np.ndarray, ring: tuple[float, float]):
+    """((x0, x1, y0, y1) inclusive pixel bounds, inverse of ``cov``) of the window that holds a
+    hole's ellipse out to twice its outer ring, or None when it leaves the image of ``shape``."""
+    h, w = shape[:2]
     reach = 2.0 * ring[1] * np.sqrt(np.linalg.eigvalsh(cov)[1]) + 2
     x0, x1 = int(np.floor(c[0] - reach)), int(np.ceil(c[0] + reach))
     y0, y1 = int(np.floor(c[1] - reach)), int(np.ceil(c[1] + reach))
     if x0 < 0 or y0 < 0 or x1 >= w or y1 >= h:
         return None
+    return (x0, x1, y0, y1), np.linalg.inv(cov)
+
+
+def _weighted_cov(s: np.ndarray, c: np.ndarray, cov: np.ndarray, ring: tuple[float, float]):
+    """Second moments (2, 2) of the soft hole membership around c (plate level a plane
+    fitted to the ring, hole level the core median, window halfway to the ring), or None."""
+    box = _ellipse_window(s.shape, c, cov, ring)
+    if box is None:
+        return None
+    (x0, x1, y0, y1), Ci = box
     patch = s[y0:y1 + 1, x0:x1 + 1]
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(float)
     dx, dy = xx - c[0], yy - c[1]
@@ -1073,14 +1082,11 @@ def _soft_centroid(s: np.ndarray, c0: np.ndarray, cov: np.ndarray, *, win: float
     amplitude-weighted mean, u = rho f / (1 - f + rho f) with rho = wall / plate amplitude,
     so the covered fraction is f = u / (rho (1 - u) + u), which is linear in area again.
     """
-    h, w = s.shape
     c = np.asarray(c0, float).copy()
-    Ci = np.linalg.inv(cov)
-    reach = 2.0 * ring[1] * np.sqrt(np.linalg.eigvalsh(cov)[1]) + 2
-    x0, x1 = int(np.floor(c[0] - reach)), int(np.ceil(c[0] + reach))
-    y0, y1 = int(np.floor(c[1] - reach)), int(np.ceil(c[1] + reach))
-    if x0 < 0 or y0 < 0 or x1 >= w or y1 >= h:
+    box = _ellipse_window(s.shape, c, cov, ring)
+    if box is None:
         return None
+    (x0, x1, y0, y1), Ci = box
     patch = s[y0:y1 + 1, x0:x1 + 1]
     apatch = amp[y0:y1 + 1, x0:x1 + 1] if amp is not None else None
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(float)
