@@ -8,6 +8,19 @@ from typing import Optional
 
 import typer
 
+# the validation and self-check options of the joint solves (calibrate stereo and rig)
+_HOLDOUT = typer.Option(0, "--holdout", min=0, metavar="K",
+                        help="Leave K views (spread over the set, deterministic) out of the solve and "
+                             "validate on them (tofcal validate's transfer errors, stored and printed).")
+_FOLDS = typer.Option(0, "--folds", min=0, metavar="K",
+                      help="K-fold cross-validation: K more solves, each validated on the fold it left "
+                           "out; the result is the solve on every view.")
+_NO_SELF_CHECKS = typer.Option(False, "--no-self-checks",
+                               help="Skip the self-checks after the joint solve (each camera alone "
+                                    "vs joint, views whose cameras disagree left out, depth trends, "
+                                    "z vs radial).")
+_STRICT = typer.Option(False, "--strict", help="Exit 3 when a self-check fires (the file is "
+                       "still written, with its warnings).")
 
 
 def register(app: typer.Typer) -> None:
@@ -52,18 +65,10 @@ def _rig_cmd(cal: typer.Typer) -> None:
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
-        holdout: int = typer.Option(0, "--holdout", min=0, metavar="K",
-                                    help="Leave K views (spread over the set, deterministic) out of the solve and "
-                                         "validate on them (tofcal validate's transfer errors, stored and printed)."),
-        folds: int = typer.Option(0, "--folds", min=0, metavar="K",
-                                  help="K-fold cross-validation: K more solves, each validated on the fold it left "
-                                       "out; the result is the solve on every view."),
-        no_self_checks: bool = typer.Option(False, "--no-self-checks",
-                                            help="Skip the self-checks after the joint solve (each camera alone "
-                                                 "vs joint, views whose cameras disagree left out, depth trends, "
-                                                 "z vs radial)."),
-        strict: bool = typer.Option(False, "--strict", help="Exit 3 when a self-check fires (the file is "
-                                    "still written, with its warnings)."),
+        holdout: int = _HOLDOUT,
+        folds: int = _FOLDS,
+        no_self_checks: bool = _NO_SELF_CHECKS,
+        strict: bool = _STRICT,
         force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
@@ -235,18 +240,10 @@ def _stereo_cmd(cal: typer.Typer) -> None:
                                          help="Detect RGB corners on an image rescaled to the ToF pixel pitch."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
-        holdout: int = typer.Option(0, "--holdout", min=0, metavar="K",
-                                    help="Leave K views (spread over the set, deterministic) out of the solve and "
-                                         "validate on them (tofcal validate's transfer errors, stored and printed)."),
-        folds: int = typer.Option(0, "--folds", min=0, metavar="K",
-                                  help="K-fold cross-validation: K more solves, each validated on the fold it left "
-                                       "out; the result is the solve on every view."),
-        no_self_checks: bool = typer.Option(False, "--no-self-checks",
-                                            help="Skip the self-checks after the joint solve (each camera alone "
-                                                 "vs joint, views whose cameras disagree left out, depth trends, "
-                                                 "z vs radial)."),
-        strict: bool = typer.Option(False, "--strict", help="Exit 3 when a self-check fires (the file is "
-                                    "still written, with its warnings)."),
+        holdout: int = _HOLDOUT,
+        folds: int = _FOLDS,
+        no_self_checks: bool = _NO_SELF_CHECKS,
+        strict: bool = _STRICT,
         force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
