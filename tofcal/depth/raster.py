@@ -49,7 +49,7 @@ def rasterize_quads(corners_px: np.ndarray, corners_z: np.ndarray, size: tuple[i
         return zbuf.reshape(h, w), winner.reshape(h, w), n_big
     tri = np.concatenate([P[keep][:, [0, 1, 2]], P[keep][:, [0, 2, 3]]])  # (2n, 3, 2) px
     tz = np.concatenate([Z[keep][:, [0, 1, 2]], Z[keep][:, [0, 2, 3]]])  # (2n, 3) mm
-    _, tid = _opencv_ids(tri, tz, w, h)
+    tid = _opencv_ids(tri, tz, w, h)
     pix = np.nonzero(tid >= 0)[0]
     t = tid[pix]
     # 1/z is affine in the pixel position over a triangle: 1/z = al x + be y + ga
@@ -67,9 +67,9 @@ def rasterize_quads(corners_px: np.ndarray, corners_z: np.ndarray, size: tuple[i
     return zbuf.reshape(h, w), winner.reshape(h, w), n_big
 
 
-def _opencv_ids(tri: np.ndarray, tz: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's z-buffered pass over triangles ``tri`` (T, 3, 2) px at depths ``tz`` (T, 3):
-    (float32 depth (h, w), the id of the nearest triangle per pixel, flat (h*w,), -1 where none).
+def _opencv_ids(tri: np.ndarray, tz: np.ndarray, w: int, h: int) -> np.ndarray:
+    """OpenCV's z-buffered pass over triangles ``tri`` (T, 3, 2) px at depths ``tz`` (T, 3): the
+    id of the nearest triangle per pixel, flat (h*w,), -1 where none.
 
     OpenCV's camera looks down -z with y up, the principal point at the image centre, pixel
     centres at +0.5 and fovY = 90 deg (a focal length of h/2): a point at pixel (u, v), depth
@@ -90,9 +90,9 @@ def _opencv_ids(tri: np.ndarray, tz: np.ndarray, w: int, h: int) -> tuple[np.nda
     near, far = 0.5 * float(tz.min()), 2.0 * float(tz.max())
     settings = (cv2.TriangleRasterizeSettings().setShadingType(cv2.RASTERIZE_SHADING_FLAT)
                 .setCullingMode(cv2.RASTERIZE_CULLING_NONE))
-    color_buf, depth_buf = cv2.triangleRasterize(
+    color_buf, _ = cv2.triangleRasterize(
         verts, ind, colors, np.zeros((h, w, 3), np.float32), np.full((h, w), far, np.float32),
         np.eye(4), np.pi / 2, near, far, settings)
     ids = np.rint(color_buf[..., 0] * scale).astype(np.int64) + \
         (np.rint(color_buf[..., 1] * scale).astype(np.int64) << _ID_BITS)
-    return depth_buf, ids.ravel() - 1
+    return ids.ravel() - 1
