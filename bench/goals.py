@@ -217,6 +217,14 @@ def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                          mx(ref, "proj_p99_px"), "<= 0.3 px", lambda x: x <= 0.3, fmt="{:.3f} px",
                          note=note + (f"; RMS up to {mx(ref, 'proj_rms_px'):.3f} px, max {mx(ref, 'proj_max_px'):.3f} px"
                                       if ref else "")))
+        for k, what in (("pp", "principal point"), ("rot", "rotation")):
+            # the reported standard errors are honest when the errors are about 1 of them (RMS over shots and
+            # axes; 0.5-2 allows for a few shots: the RMS of 2n standard normals has a spread of ~1/(2 sqrt(n)))
+            rows.append(_row(f"refine{tag}: {what} error / reported standard error (RMS)", "14", a.get(f"z_rms_{k}"),
+                             "0.5 - 2", lambda x: 0.5 <= x <= 2, fmt="{:.2f}",
+                             note=note.replace(", worst shot", "") + (
+                                 f"; standard error up to {mx(a, 'std_pp_px'):.3f} px" if k == "pp" and ref else
+                                 f"; standard error (norm) up to {mx(a, 'std_rot_deg'):.4f} deg" if ref else "")))
         for k, what in (("ratio_offline", "the offline calibration"), ("ratio_pnp", "cv2.solvePnPRansac, offline K")):
             base = off if k == "ratio_offline" else pnp
             rows.append(_row(f"refine{tag}: projection RMS of {what} / refined", "14", mn(a, k), ">= 5",

@@ -87,6 +87,20 @@ def projection_errors(res, shot: dict[str, Any], z_true: np.ndarray, *, step: in
             "pnp": err(res.offline, res.pnp_R_ref_cam, res.pnp_t_ref_cam_mm)}
 
 
+def z_scores(res, shot) -> dict[str, list[float]]:
+    """The refined camera's errors in units of its reported standard errors: cx, cy and the
+    rotation error's rotation vector (x, y: the tilt axes) against res.std (calibrated
+    uncertainty: RMS about 1 over shots)."""
+    from tofcal.camera import CameraModel
+    from tofcal.geometry import rvec_from_R
+
+    m = CameraModel.from_dict(shot, name="main")
+    d = rvec_from_R(res.R_ref_cam.T @ np.array(shot["extrinsics"]["R"]))  # in the camera frame, rad
+    s_r = np.radians(res.std["rvec_deg"])
+    return {"pp": [(res.model.cx - m.cx) / res.std["cx"], (res.model.cy - m.cy) / res.std["cy"]],
+            "rot": [float(d[i] / s_r[i]) for i in (0, 1)]}
+
+
 def _camera_errors(model, R_ref_cam, shot) -> dict[str, float]:
     from tofcal.camera import CameraModel
     from tofcal.geometry import rotation_angle_deg
@@ -131,7 +145,7 @@ def evaluate_set(folder: Path, *, flow_methods=("dis", "farneback")) -> list[dic
             row[fm] = {"methods": methods, "time_s": t, "cpu_s": c, "inliers": res.inliers, "pairs": res.n_pairs,
                        "residual_px": res.residual_px, "flow_noise_px": res.stats.get("flow_noise_px"),
                        "std": {k: res.std[k] for k in ("fx", "cx", "cy")} | {"rot_deg": float(np.linalg.norm(res.std["rvec_deg"]))},
-                       "held": list(res.held), "warnings": res.warnings,
+                       "held": list(res.held), "warnings": res.warnings, "z": z_scores(res, shot),
                        "ratio_offline": methods["offline"]["proj_rms_px"] / methods["refined"]["proj_rms_px"],
                        "ratio_pnp": methods["pnp"]["proj_rms_px"] / methods["refined"]["proj_rms_px"]}
             r = row[fm]["methods"]["refined"]
@@ -153,6 +167,11 @@ def aggregate(rows: list[dict[str, Any]], fm: str = "dis") -> dict[str, Any]:
     for k in ("time_s", "cpu_s", "ratio_offline", "ratio_pnp", "flow_noise_px", "inliers"):
         out[k] = summarize(o[k] for o in ok)
     out["std_rot_deg"] = summarize(o["std"]["rot_deg"] for o in ok)
+    out["std_pp_px"] = summarize(max(o["std"]["cx"], o["std"]["cy"]) for o in ok)
+    # calibrated uncertainty: RMS over shots and axes of error / reported standard error
+    for k in ("pp", "rot"):
+        z = [v for o in ok for v in o["z"][k]]
+        out[f"z_rms_{k}"] = float(np.sqrt(np.mean(np.square(z))))
     return out
 
 

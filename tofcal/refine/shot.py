@@ -62,7 +62,12 @@ class RefineOptions:
     flat scene (refused); huber_px : the Huber loss's scale in units of the flow noise;
     prior_aspect : sigma of fx / fy about the offline aspect; prior_centre_mm : sigma of the
     optical centre about its offline position (an OIS lens moves by micrometres);
-    prior_dist : sigmas of k2, p1, p2, k3 about the offline values (weak); max_std : the
+    prior_dist : sigmas of k2, p1, p2, k3 about the offline values (k2, k3 weak; p1, p2 tight:
+    the tangential distortion is the lens's own decentering, which a micrometre OIS shift does not
+    change to first order, and left free it trades with the tilt and the principal point, which
+    move a pinhole image almost alike: docs/refine.md measures it); prior_from_offline : the
+    parameters (of prior_dist) whose prior sigma is the offline calibration's own standard error
+    when it has one (``std.dist``), else prior_dist's value; max_std : the
     largest standard error (fx, fy relative; cx, cy px; k1) that still counts as determined;
     undetermined_ratio : a prior-held parameter whose standard error stays above this share of
     its prior sigma is not determined by the shot (held at the offline value); iterations :
@@ -83,7 +88,8 @@ class RefineOptions:
     huber_px: float = 2.0
     prior_aspect: float = 1e-5
     prior_centre_mm: float = 0.1
-    prior_dist: tuple[tuple[str, float], ...] = (("k2", 0.02), ("p1", 5e-4), ("p2", 5e-4), ("k3", 0.05))
+    prior_dist: tuple[tuple[str, float], ...] = (("k2", 0.02), ("p1", 2e-5), ("p2", 2e-5), ("k3", 0.05))
+    prior_from_offline: tuple[str, ...] = ("p1", "p2")
     max_std: tuple[tuple[str, float], ...] = (("fx", 0.005), ("fy", 0.005), ("cx", 2.0), ("cy", 2.0), ("k1", 0.02))
     undetermined_ratio: float = 0.5
     iterations: int = 1
@@ -101,6 +107,13 @@ class RefineOptions:
         for k in ("fb_max_px", "ransac_px", "huber_px", "prior_aspect", "prior_centre_mm"):
             if not float(getattr(self, k)) > 0:
                 raise InputError(f"refine: {k} must be positive, got {getattr(self, k)}")
+        for n, sd in self.prior_dist:
+            if n not in INTRINSIC_NAMES[4:] or not float(sd) > 0:
+                raise InputError(f"refine: prior_dist needs positive sigmas of k1 k2 p1 p2 k3, got {n}={sd}")
+        known = {n for n, _ in self.prior_dist}
+        for n in self.prior_from_offline:
+            if n not in known:
+                raise InputError(f"refine: prior_from_offline names {n!r}, which has no prior in prior_dist")
         if int(self.min_inliers) < 20:
             raise InputError(f"refine: min_inliers must be at least 20, got {self.min_inliers}")
         if int(self.iterations) < 1:
@@ -236,6 +249,26 @@ def _rig(calib: dict[str, Any], names: tuple[str, ...], source: str) -> _Rig:
     return _Rig(rv["reference"], models, R, t)
 
 
+def _offline_priors(calib: dict[str, Any], camera: str, options: RefineOptions) -> RefineOptions:
+    """``options`` with the prior sigmas of ``options.prior_from_offline`` taken from the offline
+    calibration's standard errors of ``camera`` (``std.dist``, k1 k2 p1 p2 k3) where it has a
+    positive one."""
+    from dataclasses import replace
+
+    from ..formats.results import rig_view
+
+    sd = (rig_view(calib)["cameras"][camera].get("std") or {}).get("dist")
+    if not sd or not options.prior_from_offline:
+        return options
+    names = INTRINSIC_NAMES[4:]
+    pri = []
+    for n, s in options.prior_dist:
+        j = names.index(n)
+        v = float(sd[j]) if j < len(sd) and sd[j] is not None else 0.0
+        pri.append((n, v if n in options.prior_from_offline and np.isfinite(v) and v > 0 else float(s)))
+    return replace(options, prior_dist=tuple(pri))
+
+
 def _check_image(img: Any, model: CameraModel, what: str) -> np.ndarray:
     a = np.asarray(img)
     if a.ndim not in (2, 3) or a.shape[:2] != (model.height, model.width):
@@ -334,7 +367,13 @@ def _pairs(rig, camera, bridge, cam_img, side, model, options):
     from .flow import dense_flow, floating_pixels, grey, resample, resample_map, sample
 
     view, vb, p_v, textured, patch, _ = side
-    vf = resample(grey(cam_img), resample_map(model, view.R_floating_v, view.K, view.size))
+    g = grey(cam_img)
+    d = float(model.fx / view.K[0, 0])  # floating pixels per V pixel: > 1 when V is a reduced level
+    if d > 1.2:  # low-pass before the bilinear reduction (as a pyramid level), or V aliases
+        import cv2
+
+        g = cv2.GaussianBlur(g, (0, 0), 0.5 * np.sqrt(d * d - 1.0))
+    vf = resample(g, resample_map(model, view.R_floating_v, view.K, view.size))
     # the bridge's image, resampled up, is softer than the floating camera's: blur the latter to
     # match (the scale ratio at the centre), so the flow compares like with like
     s = float(view.K[0, 0] / rig.models[bridge].fx)
@@ -521,6 +560,7 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
     if off.lens_model != "opencv5":
         raise InputError(f"refine: camera {camera!r} has lens model {off.lens_model}; the floating camera's "
                          "refinement models opencv5 (k1 k2 p1 p2 k3)")
+    options = _offline_priors(calib, camera, options)
     cam_img = _check_image(camera_image, off, camera)
     br_img = _check_image(bridge_image, rig.models[bridge], bridge)
     P_b, wgt, tof, counts = _tof_points(calib, depth_mm, confidence, amplitude, tof=tof, bridge=bridge,
@@ -613,7 +653,8 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
     std_d = {n: float(std[j]) for j, n in enumerate(INTRINSIC_NAMES)}
     std_d["rvec_deg"] = np.degrees(std[9:12]).tolist()
     std_d["t_mm"] = C_std
-    stats = {**counts, "flow_noise_px": sigma, "std_inflation": corr, "lm_iterations": info.iterations}
+    stats = {**counts, "flow_noise_px": sigma, "std_inflation": corr, "lm_iterations": info.iterations,
+             "prior_dist": dict(options.prior_dist)}
     return ShotRefinement(camera, bridge, tof, rig.reference, model, R_cur, t_cur, off, R_off, t_off, std_d,
                           tuple(held), int(inl.sum()), int(len(idx)), residual, options.flow_method, warnings,
                           pnp_pose[0], pnp_pose[1], P, qq, stats)
