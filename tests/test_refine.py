@@ -91,16 +91,17 @@ def test_synth_ois_truth_and_offline_calibration(ois_set):
 
 
 def test_refined_shot_against_truth(ois_set, refined):
-    """The issue's goals per shot, at this size. The flow noise here is ~0.12 px (refine reports it as
-    stats.flow_noise_px) and its errors are correlated over a 24 px DIS patch (~9 ToF points):
-    the reported standard errors, inflated for that, are ~0.12 px for fx (0.02 %), 0.2-0.3 px
-    for cx, cy and 0.03 deg for the tilt. So the focal goal (0.05 %), the projection goal
-    (0.3 px, p99 over the image) and the 5x ratios hold with margin and are asserted as they
-    are; the principal point (0.3 px) and rotation (0.01 deg) goals are at 1 sigma of a 128x96
-    ToF's data: each is asserted as the goal or, where the shot misses it, within 3 reported
-    standard errors (the estimate is consistent with its uncertainty). At this size the bench
-    measured the principal point within 0.3 px in 3 of 6 shots and the rotation within 0.01 deg
-    in 1 of 6 (bench/refine.py, docs/refine.md gives the numbers at larger sizes)."""
+    """The issue's goals per shot, at this size. The flow noise here is ~0.15 px (refine reports it as
+    stats.flow_noise_px) and its errors are correlated over a 24 px DIS patch (~9 ToF points): the
+    reported standard errors, inflated for that, are ~0.12 px for fx (0.02 %), 0.12-0.14 px for cx,
+    cy and 0.014 deg for the tilt (measured on these two shots). So the focal goal (0.05 %), the
+    principal point goal (0.3 px, 2 standard errors) and the projection goal (0.3 px, p99 over the
+    image) and the 5x ratios are asserted as they are. The rotation goal (0.01 deg) is at 0.7
+    standard errors of a 128x96 ToF's data: it is asserted as the goal or, where a shot misses it,
+    within 3 reported standard errors; and the standard error itself below 0.025 deg: with p1 p2
+    free (the old prior of 5e-4) the tilt traded with them and the principal point and its standard
+    error was 0.041-0.042 deg on these shots (0.34-0.36 px for cx). The bench (bench/refine.py,
+    docs/refine.md) measures the rest: errors / reported standard errors RMS ~1 over shots."""
     from tofcal.camera import CameraModel
     from tofcal.geometry import rotation_angle_deg
 
@@ -113,13 +114,14 @@ def test_refined_shot_against_truth(ois_set, refined):
         for n in res.held:  # held parameters (the shot does not determine them) keep the offline value
             j = ("k1", "k2", "p1", "p2", "k3").index(n)
             assert res.model.dist[j] == res.offline.dist[j] and any(n in w for w in res.warnings)
+        assert {"p1", "p2"} <= set(res.held)  # by their prior: the offline values
         for k in ("cx", "cy"):
             err = abs(getattr(res.model, k) - getattr(m, k))
-            assert err < max(0.3, 3 * res.std[k]), (stem, k, err, res.std[k])
+            assert err < 0.3, (stem, k, err, res.std[k])
         assert abs(res.model.fx / m.fx - 1) < 5e-4 and abs(res.model.fy / m.fy - 1) < 5e-4
         rot = rotation_angle_deg(res.R_ref_cam, np.array(shot["extrinsics"]["R"]))
         sigma_rot = float(np.linalg.norm(res.std["rvec_deg"]))
-        assert rot < max(0.01, 3 * sigma_rot), (stem, rot, sigma_rot)
+        assert rot < max(0.01, 3 * sigma_rot) and sigma_rot < 0.025, (stem, rot, sigma_rot)
         e_ref, e_off, e_pnp = _projection_errors(res, shot, root, stem)
         rms = {k: float(np.sqrt(np.mean(e ** 2))) for k, e in (("refined", e_ref), ("offline", e_off), ("pnp", e_pnp))}
         assert np.percentile(e_ref, 99) < 0.3, (stem, np.percentile(e_ref, 99), e_ref.max())
@@ -186,6 +188,32 @@ def test_refuses_flat_wall_and_textureless_shots(ois_set, bad_shots):
         with pytest.raises(RefineError, match=words) as e:
             refine_shot(calib, main, wide, depth, amplitude=amp)
         assert e.value.reason == reason
+
+
+def test_tangential_prior_from_the_offline_standard_errors(ois_set):
+    """p1, p2 are held about the offline values by a prior whose sigma is the offline calibration's
+    own standard error when it has one (else RefineOptions.prior_dist's 2e-5); k2, k3 keep theirs."""
+    import copy
+
+    from tofcal.errors import InputError
+    from tofcal.formats.results import read_results
+    from tofcal.refine.shot import RefineOptions, _offline_priors
+
+    _, root = ois_set
+    calib = read_results(root / "calib.json")
+    opts = RefineOptions()
+    assert _offline_priors(calib, "main", opts) is opts  # the synthetic offline calibration has no std
+    with_std = copy.deepcopy(calib)
+    with_std["cameras"]["main"]["std"] = {"fx": 0.1, "dist": [1e-3, 4e-3, 3e-5, 0.0, 1e-2]}
+    pri = dict(_offline_priors(with_std, "main", opts).prior_dist)
+    # p1 from the offline std; p2's offline std is 0 (held in that solve): the default stands
+    assert pri == {"k2": 0.02, "p1": 3e-5, "p2": 2e-5, "k3": 0.05}
+    pri = dict(_offline_priors(with_std, "main", RefineOptions(prior_from_offline=("p1", "k2"))).prior_dist)
+    assert pri["k2"] == 4e-3 and pri["p1"] == 3e-5 and pri["k3"] == 0.05
+    with pytest.raises(InputError, match="prior_from_offline names 'k1'"):
+        RefineOptions(prior_from_offline=("k1",))
+    with pytest.raises(InputError, match="positive sigmas"):
+        RefineOptions(prior_dist=(("p1", 0.0),))
 
 
 def test_bad_inputs_name_the_problem(ois_set):

@@ -73,7 +73,9 @@ class RefineOptions:
     its prior sigma is not determined by the shot (held at the offline value); iterations :
     flow passes (the second resamples with the first pass's refined model; measured no better);
     flow_scale : the virtual view's size against the floating image (0: auto, at most
-    max_flow_px wide); patch_px : DIS patch size (0: auto, patch_bridge_px bridge pixels across,
+    max_flow_px wide: a 12 MP floating image is matched on its half-resolution level, low-passed
+    first, where the scene's texture has the pixel scale the texture window, the DIS patch and the
+    thresholds were measured at, docs/refine.md); patch_px : DIS patch size (0: auto, patch_bridge_px bridge pixels across,
     :func:`flow_geometry`); blur : the floating image is blurred by ``blur sqrt(s^2 - 1)`` px
     (s: V pixels per bridge pixel) to match the resampled bridge image's softness (0: not)."""
 
@@ -94,7 +96,7 @@ class RefineOptions:
     undetermined_ratio: float = 0.5
     iterations: int = 1
     flow_scale: float = 0.0
-    max_flow_px: int = 4000
+    max_flow_px: int = 2000
     patch_px: int = 0
     patch_bridge_px: float = 7.0
     blur: float = 0.5
