@@ -186,6 +186,16 @@ def evaluate(results: dict[str, Any]) -> list[dict[str, Any]]:
 
 # --- issue 14: the floating (OIS) camera -------------------------------------------------------------
 
+def _rms_bounds(n: int) -> tuple[float, float]:
+    """(low, high) for the RMS of n errors / standard errors: [0.5, 2], widened to the 1 % and 99 %
+    points of sqrt(chi2_n / n)."""
+    if n < 1:
+        return 0.5, 2.0
+    from scipy.stats import chi2
+
+    return min(0.5, float(np.sqrt(chi2.ppf(0.01, n) / n))), max(2.0, float(np.sqrt(chi2.ppf(0.99, n) / n)))
+
+
 def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     """Issue 14 per plan entry of the refine section (worst shot of the entry; DIS flow), and the
     time per 12 MP shot."""
@@ -218,10 +228,12 @@ def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                          note=note + (f"; RMS up to {mx(ref, 'proj_rms_px'):.3f} px, max {mx(ref, 'proj_max_px'):.3f} px"
                                       if ref else "")))
         for k, what in (("pp", "principal point"), ("rot", "rotation")):
-            # the reported standard errors are honest when the errors are about 1 of them (RMS over shots and
-            # axes; 0.5-2 allows for a few shots: the RMS of 2n standard normals has a spread of ~1/(2 sqrt(n)))
+            # the reported standard errors are honest when the errors are about 1 of them: the RMS over shots
+            # and axes within a factor 2 of 1, widened to the 1 % / 99 % points of the RMS of n standard normals
+            # (sqrt(chi2_n / n)) when few shots make that spread larger (n = 4 at two shots: 0.27 - 2)
+            lo, hi = _rms_bounds(a.get(f"z_n_{k}") or 0)
             rows.append(_row(f"refine{tag}: {what} error / reported standard error (RMS)", "14", a.get(f"z_rms_{k}"),
-                             "0.5 - 2", lambda x: 0.5 <= x <= 2, fmt="{:.2f}",
+                             f"{lo:.2f} - {hi:.2f}", lambda x, lo=lo, hi=hi: lo <= x <= hi, fmt="{:.2f}",
                              note=note.replace(", worst shot", "") + (
                                  f"; standard error up to {mx(a, 'std_pp_px'):.3f} px" if k == "pp" and ref else
                                  f"; standard error (norm) up to {mx(a, 'std_rot_deg'):.4f} deg" if ref else "")))
@@ -235,6 +247,15 @@ def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     t = (sp.get("time_s") or {}).get("mean")
     rows.append(_row("refine: time per 12 MP shot (main 4000x3000, ToF 640x480)", "14", t, "measured", None,
                      fmt="{:.1f} s", note=(f"CPU {sp['cpu_s']['mean']:.1f} s; one shot" if t else why)))
+    ref = (sp.get("methods") or {}).get("refined") or {}
+    note = "one shot (aliased renders: 1x1 colour supersampling), flow on the 2000 px level" if ref else why
+    rows.append(_row("refine (12 MP): principal point error", "14", (ref.get("pp_err_px") or {}).get("max"), "<= 0.3 px",
+                     lambda x: x <= 0.3, fmt="{:.3f} px", note=note))
+    rows.append(_row("refine (12 MP): rotation error", "14", (ref.get("rot_err_deg") or {}).get("max"), "<= 0.01 deg",
+                     lambda x: x <= 0.01, fmt="{:.4f} deg", note=note))
+    rows.append(_row("refine (12 MP): projection error of true 3-D points over the image (99th percentile)", "14",
+                     (ref.get("proj_p99_px") or {}).get("max"), "<= 0.3 px", lambda x: x <= 0.3, fmt="{:.3f} px",
+                     note=note))
     return rows
 
 

@@ -172,6 +172,7 @@ def aggregate(rows: list[dict[str, Any]], fm: str = "dis") -> dict[str, Any]:
     for k in ("pp", "rot"):
         z = [v for o in ok for v in o["z"][k]]
         out[f"z_rms_{k}"] = float(np.sqrt(np.mean(np.square(z))))
+        out[f"z_n_{k}"] = len(z)
     return out
 
 
