@@ -214,6 +214,8 @@ def test_tangential_prior_from_the_offline_standard_errors(ois_set):
         RefineOptions(prior_from_offline=("k1",))
     with pytest.raises(InputError, match="positive sigmas"):
         RefineOptions(prior_dist=(("p1", 0.0),))
+    with pytest.raises(InputError, match="texture_window_px must be at least 3"):
+        RefineOptions(texture_window_px=1)
 
 
 def test_bad_inputs_name_the_problem(ois_set):

@@ -54,7 +54,8 @@ class RefineOptions:
     """flow_method : ``dis`` (default) or ``farneback`` (docs/refine.md compares them);
     fb_max_px : forward-backward flow consistency (px of the virtual view) a point must meet;
     min_texture : smallest structure-tensor eigenvalue (grey levels^2 / px^2) of the bridge
-    image at a point for its flow to count; min_confidence : ToF confidence below this is left
+    image at a point for its flow to count, over texture_window_px (px of V; docs/refine.md measures
+    larger ones); min_confidence : ToF confidence below this is left
     out (the amplitude stands in as A / (A + 20) without a confidence map); edge_threshold :
     relative depth jump that marks mixed pixels (as tofcal register's); ransac_px : RANSAC's
     reprojection threshold; min_inliers : fewer RANSAC inliers refuse the shot; min_relief :
@@ -82,6 +83,7 @@ class RefineOptions:
     flow_method: str = "dis"
     fb_max_px: float = 0.5
     min_texture: float = 4.0
+    texture_window_px: int = 7
     min_confidence: float = 0.5
     edge_threshold: float = 0.03
     ransac_px: float = 2.0
@@ -118,6 +120,8 @@ class RefineOptions:
                 raise InputError(f"refine: prior_from_offline names {n!r}, which has no prior in prior_dist")
         if int(self.min_inliers) < 20:
             raise InputError(f"refine: min_inliers must be at least 20, got {self.min_inliers}")
+        if int(self.texture_window_px) < 3:
+            raise InputError(f"refine: texture_window_px must be at least 3, got {self.texture_window_px}")
         if int(self.iterations) < 1:
             raise InputError(f"refine: iterations must be at least 1, got {self.iterations}")
 
@@ -355,7 +359,7 @@ def _bridge_side(rig, camera, bridge, bridge_img, P_bridge, model, R_ref_cam, op
     with np.errstate(invalid="ignore"):
         inside = (P_bridge[:, 2] > 0) & (p_v[:, 0] >= 2) & (p_v[:, 0] <= w - 3) & (p_v[:, 1] >= 2) & \
             (p_v[:, 1] <= h - 3)
-    tex = sample(texture_strength(vb), np.where(inside[:, None], p_v, 0.0))[:, 0]
+    tex = sample(texture_strength(vb, window_px=int(options.texture_window_px)), np.where(inside[:, None], p_v, 0.0))[:, 0]
     textured = inside & (tex >= options.min_texture)
     counts = {"flow_size": list(view.size), "patch_px": patch, "in_view": int(inside.sum()),
               "textured": int(textured.sum())}
