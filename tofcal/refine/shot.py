@@ -14,7 +14,7 @@ offline. For one shot (:func:`refine_shot`, pure on arrays):
    outliers (and is itself the pose-only baseline), then Levenberg-Marquardt
    (:func:`tofcal.solve.lm.levenberg_marquardt`) over fx, fy, cx, cy, k1 k2 p1 p2 k3 and the
    pose, from the offline values, Huber loss, ToF confidence as weights, with priors on what
-   does not move (the aspect fx / fy, the optical centre) and weak ones on k2, k3, p1, p2.
+   does not move (the aspect fx / fy, the optical centre, the tangential p1 p2) and weak ones on k2, k3.
    A parameter the shot does not determine is held at its offline value (named in
    ``warnings``); a shot that determines nothing (a flat wall, no texture, too few inliers)
    raises :class:`RefineError` with the reason.
