@@ -308,12 +308,16 @@ class Board:
         ])
 
     def tag_corner_ids(self, tag: np.ndarray) -> np.ndarray:
-        """AprilGrid: (T, 4) point ids of tags ``tag`` (T,) in the cv2.aruco corner order
-        (the tag's top-left, top-right, bottom-right, bottom-left as printed)."""
+        """AprilGrid: (T, 4) point ids of tags ``tag`` (T,) in the order cv2.aruco reports the
+        corners of a tag on Kalibr's print: Kalibr prints each tag36h11 tag turned 180 degrees
+        from OpenCV's marker image (kalibr_create_target_pdf, docs/conventions.md), so OpenCV's
+        first corner (its marker's top-left) is the printed tag's bottom-right: bottom-right,
+        bottom-left, top-left, top-right as printed = Kalibr ids b + 1, b, b + 2 cols,
+        b + 2 cols + 1."""
         t = np.asarray(tag, int).reshape(-1)
         b = (t // self.cols) * 4 * self.cols + (t % self.cols) * 2
         n = 2 * self.cols
-        return np.column_stack([b + n, b + n + 1, b + 1, b])
+        return np.column_stack([b + 1, b, b + n, b + n + 1])
 
     def pattern_outline_mm(self) -> np.ndarray:
         """(4, 3) corners of the printed checker area (checkerboard, charuco: the squares;
@@ -392,15 +396,25 @@ def cv2_charuco_board(board: Board):
     return b
 
 
+def marker_border_bits(board: Board) -> int:
+    """Black border of a coded board's markers, in marker cells: 1 for ChArUco (OpenCV's
+    CharucoBoard), 2 for an AprilGrid (Kalibr's print: tag36h11 with a 2-bit border)."""
+    return 2 if board.kind == "aprilgrid" else 1
+
+
 @functools.lru_cache(maxsize=16)
 def marker_layout(board: Board) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ids (M,), corners_mm (M, 4, 2), bits (M, n, n) bool black) of a coded board's markers in
-    tofcal's board frame, corners in cv2.aruco order (top-left, top-right, bottom-right,
-    bottom-left as printed); bits include the one-cell black border."""
+    tofcal's board frame. Corners in the order cv2.aruco reports them (ChArUco: top-left,
+    top-right, bottom-right, bottom-left as printed; AprilGrid: :meth:`Board.tag_corner_ids`);
+    bits as printed (row 0 at the top, i.e. the smallest board y), with the black border of
+    :func:`marker_border_bits` cells (AprilGrid: OpenCV's tag36h11 marker turned 180 degrees,
+    as Kalibr prints it)."""
     import cv2
 
     d = cv2.aruco.getPredefinedDictionary(_dictionary_id(board.dictionary))
-    n = d.markerSize + 2
+    nb = marker_border_bits(board)
+    n = d.markerSize + 2 * nb
     if board.kind == "charuco":
         b = cv2_charuco_board(board)
         ids = np.asarray(b.getIds(), int).reshape(-1)
@@ -409,7 +423,9 @@ def marker_layout(board: Board) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ids = np.arange(board.cols * board.rows)
         obj = board.object_points()[:, :2]
         corners = obj[board.tag_corner_ids(ids)]
-    bits = np.stack([cv2.aruco.generateImageMarker(d, int(i), n, borderBits=1) < 128 for i in ids])
+    bits = np.stack([cv2.aruco.generateImageMarker(d, int(i), n, borderBits=nb) < 128 for i in ids])
+    if board.kind == "aprilgrid":
+        bits = np.ascontiguousarray(bits[:, ::-1, ::-1])
     return ids, corners, bits
 
 
@@ -440,7 +456,7 @@ def _coded_black(board: Board, x: np.ndarray, y: np.ndarray) -> np.ndarray:
             fx, fy = x + g - kx * P, y + g - ky * P
             out = ((fx < g) & (fy < g) & (kx >= 0) & (kx <= board.cols) & (ky >= 0) & (ky <= board.rows))
             step = T
-            origin = corners[:, 0]  # top-left as printed (tofcal frame: min x, min y)
+            origin = corners.min(axis=1)  # top-left as printed (tofcal frame: min x, min y)
         # marker cells: which marker (if any) holds each point
         ox, oy = origin[:, 0], origin[:, 1]
         # markers lie on a regular layout: the one whose top-left is nearest above-left

@@ -202,7 +202,7 @@ def _coded_sheet(board: Board, page: str) -> Sheet:
     n = bits.shape[1]
     cell = side / n
     for c, b in zip(corners, bits):
-        x0, y0 = c[0]
+        x0, y0 = c.min(axis=0)  # the marker's top-left as printed; bits row 0 at the top
         for r in range(n):
             k = 0
             while k < n:

@@ -21,8 +21,8 @@ One module for both coded kinds (tofcal.board: ``charuco``, ``aprilgrid``). For 
    (:func:`~tofcal.detect.checkerboard.refine_saddle`): every ChArUco corner and every
    AprilGrid tag corner (with Kalibr's corner squares) is a chessboard saddle once the
    markers are left out: the window covers the box of :func:`_saddle_box_mm` around the
-   corner and the pixels that see a marker (or a tag's data), grown by GUARD_PX, get weight 0
-   (``pixel_weight``, through the corner's local homography). Where the box is below
+   corner and the pixels that see a marker (or a tag's data), grown by GUARD_PX but by at most
+   GUARD_MARGIN_FRAC of the white margin around the marker, get weight 0 (``pixel_weight``, through the corner's local homography). Where the box is below
    :data:`MIN_SADDLE_PX` the detector's corner is kept; a fit that moves a corner more than
    SADDLE_MAX_MOVE x the box is not used.
 6. **Growing** (:func:`_grow`): board points the markers did not give are predicted one step
@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from . import Detection
-from ..board import Board, _dictionary_id, cv2_charuco_board, marker_layout
+from ..board import Board, _dictionary_id, cv2_charuco_board, marker_border_bits, marker_layout
 from ..errors import InputError
 
 MIN_POINTS = 6                 # points a view needs to constrain a pose (a PnP of a plane)
@@ -66,7 +66,8 @@ def _aruco_detector(board: Board, camera: str = "rgb", *, scale: float = 1.0, si
     d = cv2.aruco.getPredefinedDictionary(_dictionary_id(board.dictionary))
     p = cv2.aruco.DetectorParameters()
     p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    n_cells = d.markerSize + 2
+    p.markerBorderBits = marker_border_bits(board)
+    n_cells = d.markerSize + 2 * p.markerBorderBits
     p.minMarkerPerimeterRate = float(min(max(4 * n_cells * MIN_CELL_PX * scale / side_px, 0.005), 0.03))
     if camera == "ir":
         # upsampled low-contrast IR (black ~ half the white): wider thresholding windows and
@@ -202,16 +203,23 @@ def _saddle_box_mm(board: Board) -> float:
 
 def _excluded_rects_mm(board: Board) -> np.ndarray:
     """(R, 4) x0, y0, x1, y1 board regions that are not saddle: ChArUco markers, AprilGrid
-    tag data (the tag inside its one-cell black border)."""
-    _, corners, bits = marker_layout(board)
+    tag data (the tag inside its black border, :func:`_marker_margin_mm`)."""
+    _, corners, _ = marker_layout(board)
     lo, hi = corners.min(axis=1), corners.max(axis=1)
     if board.kind == "aprilgrid":
-        b = board.pitch_mm / bits.shape[1]
+        b = _tag_border_mm(board)
         lo, hi = lo + b, hi - b
     return np.column_stack([lo, hi])
 
 
-GUARD_PX = 2.0  # excluded regions are grown by this many px (blur, homography error)
+GUARD_PX = 2.0  # excluded regions are grown by this many px (blur, homography error) ...
+#: ... but by at most this fraction of the white margin between the corner's squares and the
+#: markers (tag data): at 320x240 a ChArUco margin is 2-3 px, and a 2 px guard left the white
+#: quadrants of the saddle almost no pixels (measured on synth IR, 5 views of
+#: charuco:6x5:50:37 at 0.45-0.9 m: median / RMS corner error 0.144 / 0.450 px with the 2 px
+#: guard; 15 views: 0.088 / 0.183 px at a full margin, 0.048 / 0.069 px at 0.3 of it, no better
+#: below; the checkerboard's is 0.049 px)
+GUARD_MARGIN_FRAC = 0.3
 
 
 def _refine(grey: np.ndarray, pts: np.ndarray, obj_mm: np.ndarray, Hs: list[np.ndarray],
@@ -220,36 +228,45 @@ def _refine(grey: np.ndarray, pts: np.ndarray, obj_mm: np.ndarray, Hs: list[np.n
 
     The window is a disc over the box of :func:`_saddle_box_mm` around each corner, its
     pixels mapped to the board by the corner's local homography; pixels within GUARD_PX of
-    a marker (or of the box edge) get weight 0."""
+    the box edge, or within the smaller of GUARD_PX and GUARD_MARGIN_FRAC x the white margin
+    of a marker (tag data), get weight 0."""
     from .checkerboard import WINDOW_MAX_PX, refine_saddle
 
     B = _saddle_box_mm(board)
     K = len(pts)
     X0 = obj_mm[:, :2]
-    Hinv = np.stack([np.linalg.inv(H) for H in Hs])
+    Hinv = np.full((K, 3, 3), np.nan)
     u = np.zeros((K, 2))
     v = np.zeros((K, 2))
     box_px = np.zeros(K)
     mm_per_px = np.zeros(K)
-    for k, (H, X) in enumerate(zip(Hs, X0)):
-        q = _apply(H, np.array([X, X + [B, 0], X - [B, 0], X + [0, B], X - [0, B]]))
-        d = q[1:] - q[0]
-        n = np.linalg.norm(d, axis=1)
-        u[k], v[k] = d[0] / n[0], d[2] / n[2]
-        box_px[k] = n.min()
-        mm_per_px[k] = B / n.mean()
+    with np.errstate(all="ignore"):  # a degenerate local homography: that corner is not refined
+        for k, (H, X) in enumerate(zip(Hs, X0)):
+            try:
+                Hinv[k] = np.linalg.inv(H)
+            except np.linalg.LinAlgError:
+                continue
+            q = _apply(H, np.array([X, X + [B, 0], X - [B, 0], X + [0, B], X - [0, B]]))
+            d = q[1:] - q[0]
+            n = np.linalg.norm(d, axis=1)
+            u[k], v[k] = d[0] / n[0], d[2] / n[2]
+            box_px[k] = n.min()
+            mm_per_px[k] = B / n.mean()
+    bad = ~(np.all(np.isfinite(Hinv), axis=(1, 2)) & np.isfinite(box_px) & np.isfinite(mm_per_px))
+    box_px[bad], mm_per_px[bad], u[bad], v[bad] = 0.0, 0.0, 0.0, 0.0
     quality: dict[str, Any] = {"saddle_box_px": float(np.median(box_px))}
     rects = _excluded_rects_mm(board)
     rc = 0.5 * (rects[:, :2] + rects[:, 2:])
     near = [np.argsort(np.linalg.norm(rc - X, axis=1))[:4] for X in X0]
     R_k = np.stack([rects[i] for i in near])  # (K, 4, 4)
     guard = GUARD_PX * mm_per_px
+    guard_mk = np.minimum(guard, GUARD_MARGIN_FRAC * _marker_margin_mm(board))
 
-    use = box_px >= MIN_SADDLE_PX
+    use = (box_px >= MIN_SADDLE_PX) & ~bad
     if not use.any():
         return pts, np.zeros(K, bool), {**quality, "amplitude": np.full(K, np.nan), "box_px": box_px}
     idx = np.flatnonzero(use)
-    Hi, C, Rk, g = Hinv[idx], X0[idx], R_k[idx], guard[idx][:, None]
+    Hi, C, Rk, g, gm = Hinv[idx], X0[idx], R_k[idx], guard[idx][:, None], guard_mk[idx][:, None]
 
     def weight(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(k, P) window pixels -> 1 where the board is a saddle around the corner, else 0."""
@@ -259,7 +276,7 @@ def _refine(grey: np.ndarray, pts: np.ndarray, obj_mm: np.ndarray, Hs: list[np.n
         ok = (np.abs(bx - C[:, :1]) <= B - g) & (np.abs(by - C[:, 1:2]) <= B - g)
         for j in range(Rk.shape[1]):
             r = Rk[:, j]
-            ok &= ~((bx >= r[:, :1] - g) & (bx <= r[:, 2:3] + g) & (by >= r[:, 1:2] - g) & (by <= r[:, 3:4] + g))
+            ok &= ~((bx >= r[:, :1] - gm) & (bx <= r[:, 2:3] + gm) & (by >= r[:, 1:2] - gm) & (by <= r[:, 3:4] + gm))
         return ok.astype(float)
 
     top = float(np.iinfo(grey.dtype).max) if grey.dtype.kind in "ui" else None
@@ -287,10 +304,18 @@ def _refine(grey: np.ndarray, pts: np.ndarray, obj_mm: np.ndarray, Hs: list[np.n
     return out, done, quality
 
 
+def _tag_border_mm(board: Board) -> float:
+    """AprilGrid: width of a tag's black border (Kalibr's 2 of the 10 cells across a tag36h11 tag)."""
+    _, _, bits = marker_layout(board)
+    return board.pitch_mm * marker_border_bits(board) / bits.shape[1]
+
+
 def _marker_margin_mm(board: Board) -> float:
+    """The saddle's clean margin next to a corner: ChArUco, the white border of a square around
+    its marker; AprilGrid, the tag's black border (or the corner square, if smaller)."""
     if board.kind == "charuco":
         return (board.pitch_mm - board.marker_mm) / 2.0
-    return min(board.pitch_mm / 8.0, board.spacing * board.pitch_mm)
+    return min(_tag_border_mm(board), board.spacing * board.pitch_mm)
 
 
 GROW_RADIUS = 2.6      # board points within this many marker pitches predict a missing one
@@ -508,7 +533,8 @@ def detect_opencv_only(image: np.ndarray, board: Board) -> tuple[np.ndarray, np.
     """The baseline: OpenCV's detector alone on the image as it is (16-bit / float scaled
     min-max to 8 bit, no enhancement, no upsampling, no layout check): ChArUco through
     ``cv2.aruco.CharucoDetector.detectBoard``, AprilGrid through ``ArucoDetector`` with its
-    default parameters and SUBPIX corner refinement. Returns (ids (N,), px (N, 2))."""
+    default parameters (but Kalibr's 2-bit tag border) and SUBPIX corner refinement.
+    Returns (ids (N,), px (N, 2))."""
     import cv2
 
     g = np.asarray(image)
@@ -526,6 +552,7 @@ def detect_opencv_only(image: np.ndarray, board: Board) -> tuple[np.ndarray, np.
         return np.asarray(ci, int).reshape(-1), np.asarray(cc, float).reshape(-1, 2)
     p = cv2.aruco.DetectorParameters()
     p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    p.markerBorderBits = marker_border_bits(board)  # Kalibr's print: 2
     d = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(_dictionary_id(board.dictionary)), p)
     corners, ids, _ = d.detectMarkers(g)
     if ids is None:
