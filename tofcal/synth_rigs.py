@@ -116,7 +116,8 @@ _SPECIAL_VIEWS: dict[str, list[ViewPlan]] = {
 }
 
 
-def plan_views(rig: str, cameras: dict[str, RigCamera], reference: str, n_views: int) -> list[ViewPlan]:
+def plan_views(rig: str, cameras: dict[str, RigCamera], reference: str, n_views: int, *,
+               partial: int = 0) -> list[ViewPlan]:
     """What each of ``n_views`` views must show.
 
     Most views are seen whole by every camera (board centre stratified over the reference
@@ -126,14 +127,22 @@ def plan_views(rig: str, cameras: dict[str, RigCamera], reference: str, n_views:
     ``tof_not_main`` and twice ``wide_edge`` (the board 35-58 deg off the ultra-wide's axis,
     facing it: the outer field where the fisheye model matters). View 0 is always
     seen by every camera, so the set ties every camera to the reference.
+    partial : the last ``partial`` views (coded boards) show the board partly outside the
+    reference camera's image (``SynthConfig.partial_outside`` of its area, role
+    ``partial``); the other cameras see what they see. The special views are spread over
+    the other ``n_views - partial``.
     """
+    partial = int(partial)
+    if not 0 <= partial <= n_views:
+        raise InputError(f"synth: partial views must be between 0 and the {n_views} views, got {partial}")
+    n_whole = n_views - partial
     everyone = ViewPlan(reference, tuple(cameras))
     specials = _SPECIAL_VIEWS.get(rig, [])
-    k = min(len(specials) * max(1, n_views // 7), n_views // 2) if specials else 0
-    plans = [everyone] * n_views
+    k = min(len(specials) * max(1, n_whole // 7), n_whole // 2) if specials else 0
+    plans = [everyone] * n_whole
     for i in range(k):
-        plans[int(round((i + 0.5) * n_views / k))] = specials[i % len(specials)]
-    return plans
+        plans[int(round((i + 0.5) * n_whole / k))] = specials[i % len(specials)]
+    return plans + [ViewPlan(reference, (), stratified=False, partial=(reference,), role="partial")] * partial
 
 
 # --- configuration ----------------------------------------------------------------------
@@ -280,11 +289,13 @@ def rig_truth_dict(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference
     t_<ref>_board_mm, points_px {camera: (N, 2) true projections of
     ``Board.object_points()``} for the cameras in ``visible`` (those that see the whole
     printed pattern), and how the pose was drawn (anchor, role, distance_mm, tilt_deg,
-    roll_deg, incidence_deg, all from the anchor camera).
+    roll_deg, incidence_deg, all from the anchor camera). Coded boards also: ``partial``
+    (the view shows the board partly outside the reference image) and ``visible_ids``
+    {camera: ids of the board points its image shows} for every camera.
     """
     from .formats.results import SCHEMA
     from .geometry import project_points, transform
-    from .synth import distance_range_mm, wall_distance_mm
+    from .synth import distance_range_mm, visible_ids, wall_distance_mm
 
     scfg = cfg.synth
     board = scfg.board_obj
@@ -299,11 +310,18 @@ def rig_truth_dict(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference
             cam = cameras[name]
             pts = pts_ref if cam.is_reference_frame else (pts_ref - cam.t_ref_cam_mm) @ cam.R_ref_cam
             points[name] = project_points(pts, cam.model).tolist()
+        extra: dict[str, Any] = {}
+        if board.coded:
+            seen = {}
+            for name, cam in cameras.items():
+                pts = pts_ref if cam.is_reference_frame else (pts_ref - cam.t_ref_cam_mm) @ cam.R_ref_cam
+                seen[name] = visible_ids(pts, cam.model).tolist()
+            extra = {"partial": p.role == "partial", "visible_ids": seen}
         views.append({"view": f"{i:04d}", f"R_{reference}_board": p.R_ref_board.tolist(),
                       f"t_{reference}_board_mm": p.t_ref_board_mm.tolist(), "points_px": points,
                       "visible": list(p.visible), "anchor": p.anchor, "role": p.role,
                       "distance_mm": p.distance_mm, "tilt_deg": p.tilt_deg, "roll_deg": p.roll_deg,
-                      "incidence_deg": p.incidence_deg})
+                      "incidence_deg": p.incidence_deg, **extra})
     synth = cfg.to_dict()
     synth["resolved"] = {"distance_mm": [near, far], "wall_distance_mm": wall_distance_mm(scfg),
                          f"wall_plane_{reference}": {"normal": [0.0, 0.0, 1.0], "z_mm": wall_distance_mm(scfg)},
@@ -318,7 +336,7 @@ def _check_ties(poses: list[RigPose], cameras: dict[str, RigCamera], reference: 
     to the reference (directly or through other cameras)."""
     linked, frontier = {reference}, [reference]
     for i, p in enumerate(poses):
-        if not p.visible:
+        if not p.visible and p.role != "partial":  # a partial view is seen in part by design
             raise InputError(f"synth: view {i:04d} is seen by no camera")
     while frontier:
         a = frontier.pop()
@@ -358,7 +376,8 @@ def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bo
     folders = _folders(cameras)
     _prepare_out(out_dir, force, [f for fs in folders.values() for f in fs])
     scfg = cfg.synth
-    poses = sample_rig_poses(scfg, cameras, plan_views(cfg.rig, cameras, reference, scfg.n_views))
+    poses = sample_rig_poses(scfg, cameras, plan_views(cfg.rig, cameras, reference, scfg.n_views,
+                                                       partial=scfg.partial_views))
     _check_ties(poses, cameras, reference)
     truth = rig_truth_dict(cfg, cameras, reference, poses)
     depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)

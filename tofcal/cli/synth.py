@@ -35,9 +35,11 @@ def register(app: typer.Typer) -> None:
                                 "or phone (main, fisheye ultra-wide, ToF)."),
         board: str = typer.Option("checkerboard:9x6:40", "--board", help="Board spec, e.g. checkerboard:9x6:40, "
                                   "holes:8x8:70:40:800x600, charuco:8x6:40:30:DICT_5X5_100 or aprilgrid:6x6:40:0.3."),
-        partial: int = typer.Option(None, "--partial-views", help="pair only: how many of the views (the last) show "
-                                    "the board a quarter to a half outside the RGB image (coded boards: charuco, "
-                                    "aprilgrid; default: a quarter of the views for a coded board, 0 otherwise)."),
+        partial: int = typer.Option(None, "--partial-views", help="How many of the views (the last) show the board "
+                                    "a quarter to a half outside the reference camera's image (the pair's RGB, the "
+                                    "robot's left, the phone's main; the other cameras see what they see; coded "
+                                    "boards: charuco, aprilgrid; default: a quarter of the views for a coded board, "
+                                    "0 otherwise)."),
         views: int = typer.Option(None, "--views", help="Number of views (default 20; 8 per unit with --fleet)."),
         seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same bytes)."),
         tof_size: str = typer.Option(None, "--tof-size", help="pair only: ToF image size WxH, default 320x240 "
@@ -104,10 +106,10 @@ def register(app: typer.Typer) -> None:
         from ..board import Board
 
         coded = Board.parse(board).coded
-        if partial is not None and rig != "pair":
-            raise UsageError("--partial-views: pair only")
         if partial is None:
-            partial = views // 4 if coded and rig == "pair" and not scene else 0
+            partial = views // 4 if coded and not scene else 0
+        if not 0 <= partial <= views:
+            raise UsageError(f"--partial-views: must be between 0 and the {views} views, got {partial}")
         if partial and not coded:
             raise UsageError(f"--partial-views: a {Board.parse(board).kind} board must be seen whole; partial "
                              "views need a coded board (charuco, aprilgrid)")
