@@ -12,7 +12,8 @@ Two parts, on synthetic renders with known truth (tofcal.synth):
   views with the board a quarter to a half outside the RGB image in the other. Each is
   calibrated jointly (tofcal.calibrate.calibrate_pair, depth residuals on) and compared with
   the truth (tofcal.report.truth.compare_to_truth: extrinsics, depth correction, intrinsics;
-  the goals of the checkerboard rig apply to the partial-view set) and each camera's
+  the goals of the checkerboard rig apply to the partial-view sets, mean over the plan's
+  seeds like the checkerboard rows) and each camera's
   estimate: the projection difference of the true rays through the
   image corners (the outer 15 % x 15 % of each corner) and over the whole image (the
   distortion error: intrinsics + distortion against the truth), px RMS.
@@ -109,51 +110,74 @@ def _projection_errors(est, truth, *, step: int = 8, corner: float = 0.15) -> di
             "image_rms_px": float(np.sqrt(np.mean(d ** 2))), "max_px": float(d.max())}
 
 
-def partial_value(spec: dict[str, Any], *, work: Path, jobs: int | None) -> dict[str, Any]:
-    """Calibrate the whole-board-only and the partial-view set; per camera, the projection
-    difference to the truth (corners, whole image)."""
+def _calibrated_set(base: dict[str, Any], name: str, n_partial: int, *, work: Path, jobs: int | None) -> dict[str, Any]:
+    """Render (cached) and calibrate one pair set; its errors against the truth."""
     from tofcal.calibrate import PairJobOptions, calibrate_pair
     from tofcal.camera import CameraModel
     from tofcal.report.truth import compare_to_truth
     from tofcal.synth import SynthConfig, synthesize
 
-    out: dict[str, Any] = {"spec": dict(spec), "sets": {}}
-    base = dict(board=spec["board"], n_views=spec["n_views"], seed=spec.get("seed", 0),
+    folder = work / f"{name}-{base['board'].replace(':', '_')}-{base['n_views']}v-s{base['seed']}"
+    cfg = SynthConfig(**base, partial_views=n_partial)
+    t0 = time.perf_counter()
+    if not (folder / "truth.json").is_file():
+        synthesize(cfg, folder, force=folder.exists())
+    truth = __import__("json").loads((folder / "truth.json").read_text())
+    t_render = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        cal = calibrate_pair(folder, cfg.board_obj, PairJobOptions(jobs=jobs))
+    except Exception as e:  # a failed solve is a result, reported as such
+        return {"ok": False, "seed": base["seed"], "error": f"{type(e).__name__}: {e}"}
+    t_cal = time.perf_counter() - t0
+    cams = {}
+    for cam in ("rgb", "tof"):
+        est = CameraModel.from_dict(cal.results["cameras"][cam])
+        tr = CameraModel.from_dict(truth["cameras"][cam])
+        det_cam = "rgb" if cam == "rgb" else "ir"
+        found = [d for d in cal.detections.of(det_cam) if d.found]
+        cams[cam] = {**_projection_errors(est, tr), "views_found": len(found),
+                     "points": int(sum(d.n_points for d in found)),
+                     "k1_err": float(est.dist[0] - tr.dist[0])}
+    cmp = compare_to_truth(cal.results, truth)
+    for cam in ("rgb", "tof"):
+        cams[cam].update({k: float(cmp["cameras"][cam][k]) for k in ("fx_pct", "fy_pct", "cx_px", "cy_px")})
+    out = {"ok": True, "seed": base["seed"], "n_views": base["n_views"], "n_partial": n_partial, "cameras": cams,
+           "t_err_mm": float(cmp["t_err_mm"]), "r_err_deg": float(cmp["r_err_deg"]),
+           "depth_err_mm": float(cmp["depth_err_mm"]),
+           "times_s": {"render": t_render, "calibrate": t_cal}}
+    log(f"coded: {name} set, seed {base['seed']}: t {out['t_err_mm']:.3f} mm, depth {out['depth_err_mm']:.3f} mm, "
+        f"rgb corners {cams['rgb']['corner_rms_px']:.3f} px, tof corners {cams['tof']['corner_rms_px']:.3f} px")
+    return out
+
+
+#: the accuracy figures averaged over the seeds of the partial-view sets (the checkerboard
+#: rig's goals are means over seeds too)
+MEAN_KEYS = ("t_err_mm", "r_err_deg", "depth_err_mm")
+
+
+def partial_value(spec: dict[str, Any], *, work: Path, jobs: int | None) -> dict[str, Any]:
+    """Calibrate the whole-board-only and the partial-view set of the first seed (per camera,
+    the projection difference to the truth: corners, whole image), and the partial-view set
+    of every seed in ``spec["seeds"]`` (default: ``spec["seed"]``); ``mean``: their mean
+    errors (extrinsics, depth correction, the worse of fx / fy per camera)."""
+    seeds = [int(x) for x in spec.get("seeds", [spec.get("seed", 0)])]
+    out: dict[str, Any] = {"spec": dict(spec), "sets": {}, "partial_seeds": []}
+    base = dict(board=spec["board"], n_views=spec["n_views"], seed=seeds[0],
                 rgb_size=tuple(spec.get("rgb_size", (1280, 960))), tof_size=tuple(spec.get("tof_size", (320, 240))))
     for name, n_partial in (("whole", 0), ("partial", spec["n_partial"])):
-        folder = work / f"{name}-{spec['board'].replace(':', '_')}-{base['n_views']}v-s{base['seed']}"
-        cfg = SynthConfig(**base, partial_views=n_partial)
-        t0 = time.perf_counter()
-        if not (folder / "truth.json").is_file():
-            synthesize(cfg, folder, force=folder.exists())
-        truth = __import__("json").loads((folder / "truth.json").read_text())
-        t_render = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        try:
-            cal = calibrate_pair(folder, cfg.board_obj, PairJobOptions(jobs=jobs))
-        except Exception as e:  # a failed solve is a result, reported as such
-            out["sets"][name] = {"ok": False, "error": f"{type(e).__name__}: {e}"}
-            continue
-        t_cal = time.perf_counter() - t0
-        cams = {}
+        out["sets"][name] = _calibrated_set(base, name, n_partial, work=work, jobs=jobs)
+    out["partial_seeds"].append(out["sets"]["partial"])
+    for seed in seeds[1:]:
+        out["partial_seeds"].append(_calibrated_set({**base, "seed": seed}, "partial", spec["n_partial"],
+                                                    work=work, jobs=jobs))
+    ok = [s for s in out["partial_seeds"] if s.get("ok")]
+    if ok and len(ok) == len(out["partial_seeds"]):
+        mean = {k: float(np.mean([s[k] for s in ok])) for k in MEAN_KEYS}
         for cam in ("rgb", "tof"):
-            est = CameraModel.from_dict(cal.results["cameras"][cam])
-            tr = CameraModel.from_dict(truth["cameras"][cam])
-            det_cam = "rgb" if cam == "rgb" else "ir"
-            found = [d for d in cal.detections.of(det_cam) if d.found]
-            cams[cam] = {**_projection_errors(est, tr), "views_found": len(found),
-                         "points": int(sum(d.n_points for d in found)),
-                         "k1_err": float(est.dist[0] - tr.dist[0])}
-        cmp = compare_to_truth(cal.results, truth)
-        for cam in ("rgb", "tof"):
-            cams[cam].update({k: float(cmp["cameras"][cam][k]) for k in ("fx_pct", "fy_pct", "cx_px", "cy_px")})
-        out["sets"][name] = {
-            "ok": True, "n_views": base["n_views"], "n_partial": n_partial, "cameras": cams,
-            "t_err_mm": float(cmp["t_err_mm"]), "r_err_deg": float(cmp["r_err_deg"]),
-            "depth_err_mm": float(cmp["depth_err_mm"]),
-            "times_s": {"render": t_render, "calibrate": t_cal}}
-        log(f"coded: partial-view value, {name}: rgb corners {cams['rgb']['corner_rms_px']:.3f} px, "
-            f"tof corners {cams['tof']['corner_rms_px']:.3f} px")
+            mean[f"{cam}_f_pct"] = float(np.mean([max(abs(s["cameras"][cam]["fx_pct"]), abs(s["cameras"][cam]["fy_pct"]))
+                                                  for s in ok]))
+        out["mean"] = {**mean, "seeds": [s["seed"] for s in ok]}
     return out
 
 
@@ -161,7 +185,7 @@ def run_coded(plan: dict[str, Any], *, work: Path, jobs: int | None = None) -> d
     """The section: ``plan`` = {"boards": [spec], "rgb_sizes": [(w, h)], "ir_sizes": [(w, h)],
     "n_views": n, "seed": s, "near": {"WxH": (near, far)} (IR sizes also run with the board
     at this distance range, 3 px border margin), "partial": {"board", "n_views", "n_partial",
-    "seed", "rgb_size", "tof_size"} or None}."""
+    "seeds", "rgb_size", "tof_size"} or None}."""
     from tofcal.errors import InputError
 
     work.mkdir(parents=True, exist_ok=True)

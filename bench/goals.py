@@ -319,25 +319,38 @@ def coded_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     pv = (cd.get("partial") or {}).get("sets", {})
     w, p = pv.get("whole", {}), pv.get("partial", {})
     # the joint RGB-ToF calibration with a ChArUco board (partial views in) at the goals of the
-    # checkerboard rig (issue 4), depth residuals included
-    note = (f"{(cd.get('partial') or {}).get('spec', {}).get('board')}, {p.get('n_views')} views "
-            f"({p.get('n_partial')} partial), seed {(cd.get('partial') or {}).get('spec', {}).get('seed')}"
-            if p.get("ok") else "not run")
-    pc = p.get("cameras", {}) if p.get("ok") else {}
+    # checkerboard rig (issue 4), depth residuals included: the mean over the plan's seeds, as
+    # the checkerboard rows
+    pr = cd.get("partial") or {}
+    mean = pr.get("mean") or {}
+    per = pr.get("partial_seeds") or []
+    note = (f"{pr.get('spec', {}).get('board')}, {p.get('n_views')} views ({p.get('n_partial')} partial), "
+            f"mean over seeds {', '.join(str(x) for x in mean.get('seeds', []))}" if mean else
+            ("a partial-view set failed: " + next((s.get("error", "") for s in per if not s.get("ok")), "")[:80]
+             if per else "not run"))
 
-    def worse_f(cam: str) -> float | None:
-        c = pc.get(cam, {})
-        return max(abs(c["fx_pct"]), abs(c["fy_pct"])) if "fx_pct" in c and "fy_pct" in c else None
+    def each(key: str, cam: str | None = None) -> str:
+        vals = []
+        for s in per:
+            if not s.get("ok"):
+                continue
+            if cam is None:
+                vals.append(f"{s[key]:.3g}")
+            else:
+                c = s["cameras"][cam]
+                vals.append(f"{max(abs(c['fx_pct']), abs(c['fy_pct'])):.3g}")
+        return f"; per seed {', '.join(vals)}" if len(vals) > 1 else ""
 
-    for goal, val, lim, fmt in (
-            ("ToF->RGB translation error", p.get("t_err_mm"), 0.5, "{:.3f} mm"),
-            ("ToF->RGB rotation error", p.get("r_err_deg"), 0.05, "{:.4f} deg"),
-            ("depth correction error, worst over 0.5-2.5 m", p.get("depth_err_mm"), 1.0, "{:.3f} mm"),
-            ("ToF fx, fy error (worse of the two)", worse_f("tof"), 0.1, "{:.4f} %"),
-            ("RGB fx, fy error (worse of the two)", worse_f("rgb"), 0.03, "{:.4f} %")):
+    for goal, key, cam, lim, fmt in (
+            ("ToF->RGB translation error", "t_err_mm", None, 0.5, "{:.3f} mm"),
+            ("ToF->RGB rotation error", "r_err_deg", None, 0.05, "{:.4f} deg"),
+            ("depth correction error, worst over 0.5-2.5 m", "depth_err_mm", None, 1.0, "{:.3f} mm"),
+            ("ToF fx, fy error (worse of the two)", "tof_f_pct", "tof", 0.1, "{:.4f} %"),
+            ("RGB fx, fy error (worse of the two)", "rgb_f_pct", "rgb", 0.03, "{:.4f} %")):
         unit = fmt.split()[-1]
-        rows.append(_row(f"ChArUco pair: {goal}", "18", val, f"<= {lim:g} {unit}", lambda x, lim=lim: x <= lim,
-                         fmt=fmt, note=note))
+        rows.append(_row(f"ChArUco pair: {goal}", "18", mean.get(key), f"<= {lim:g} {unit}",
+                         lambda x, lim=lim: x <= lim, fmt=fmt,
+                         note=note + (each(key, cam) if mean else "")))
     for cam in ("rgb", "tof"):
         a = w.get("cameras", {}).get(cam, {}).get("corner_rms_px") if w.get("ok") else None
         b = p.get("cameras", {}).get(cam, {}).get("corner_rms_px") if p.get("ok") else None

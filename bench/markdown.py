@@ -525,6 +525,26 @@ def _coded(cd: dict[str, Any]) -> list[str]:
                              f"{s['depth_err_mm']:.3f} mm" if "depth_err_mm" in s else "–"])
         L += _table(["set", "camera", "views found (points)", "corner px", "image px", "k1 error",
                      "ToF->RGB error", "depth correction error"], rows)
+        per = pv.get("partial_seeds") or []
+        if len(per) > 1:
+            L += ["", f"The partial-view set of every seed (the goal rows use their mean, as the checkerboard "
+                  f"rig's): {sp['board']}, {sp['n_views']} views, {sp['n_partial']} partial.", ""]
+            rows = []
+            for s in per:
+                if not s.get("ok"):
+                    rows.append([str(s.get("seed")), "failed: " + s.get("error", "")[:80], "", "", "", "", ""])
+                    continue
+                c = s["cameras"]
+                rows.append([str(s["seed"]), f"{c['tof']['views_found']} ({c['tof']['points']})",
+                             f"{s['t_err_mm']:.3f}", f"{s['r_err_deg']:.4f}", f"{s['depth_err_mm']:.3f}",
+                             f"{max(abs(c['tof']['fx_pct']), abs(c['tof']['fy_pct'])):.4f}",
+                             f"{max(abs(c['rgb']['fx_pct']), abs(c['rgb']['fy_pct'])):.4f}"])
+            m = pv.get("mean")
+            if m:
+                rows.append(["mean", "", f"{m['t_err_mm']:.3f}", f"{m['r_err_deg']:.4f}", f"{m['depth_err_mm']:.3f}",
+                             f"{m['tof_f_pct']:.4f}", f"{m['rgb_f_pct']:.4f}"])
+            L += _table(["seed", "IR views found (points)", "t err (mm)", "r err (deg)", "depth err (mm)",
+                         "ToF f err (%)", "RGB f err (%)"], rows)
     return L + [""]
 
 

@@ -59,14 +59,16 @@ PLANS: dict[str, dict[str, Any]] = {
                    "speed": {"scale": 1.0, "synth": {"supersample": 1, "tof_supersample": 2}}},
         # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
         # what partial views buy on the pair (20 views as the checkerboard rig, 6 of them partial in the
-        # second set, which is also held to the checkerboard rig's accuracy goals)
+        # second set, which is also held to the checkerboard rig's accuracy goals, mean over 3 seeds as
+        # the checkerboard rows). The board is the checkerboard rig's layout as a ChArUco: 10x7 squares =
+        # 9x6 inner corners of 40 mm (checkerboard:9x6:40), 30 mm DICT_4X4 markers, at the same distances
         "coded": {"boards": ["charuco:6x5:50:37:DICT_4X4_50", "charuco:5x4:60:45:DICT_4X4_50",
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 10, "seed": 0,
                   "rgb_sizes": [(1280, 960)], "ir_sizes": [(320, 240), (160, 120)],
                   # a 160x120 ToF sees the board as large as a 320x240 one from about half as far
                   "near": {"160x120": (380.0, 560.0)},
-                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 20, "n_partial": 6, "seed": 0,
-                              "rgb_size": (1280, 960), "tof_size": (320, 240)}},
+                  "partial": {"board": "charuco:10x7:40:30:DICT_4X4_50", "n_views": 20, "n_partial": 6,
+                              "seeds": [0, 1, 2], "rgb_size": (1280, 960), "tof_size": (320, 240)}},
     },
     "quick": {
         "main": {"seeds": [0], "n_views": 8, "tof_size": (320, 240)},
@@ -86,8 +88,8 @@ PLANS: dict[str, dict[str, Any]] = {
                              "aprilgrid:4x3:50:0.3", "aprilgrid:3x2:60:0.3"], "n_views": 4, "seed": 0,
                   "rgb_sizes": [(640, 480)], "ir_sizes": [(320, 240), (160, 120)],
                   "near": {"160x120": (380.0, 560.0)},
-                  "partial": {"board": "charuco:6x5:50:37:DICT_4X4_50", "n_views": 12, "n_partial": 4, "seed": 0,
-                              "rgb_size": (640, 480), "tof_size": (320, 240)}},
+                  "partial": {"board": "charuco:10x7:40:30:DICT_4X4_50", "n_views": 12, "n_partial": 4,
+                              "seeds": [0], "rgb_size": (640, 480), "tof_size": (320, 240)}},
     },
 }
 
