@@ -40,6 +40,7 @@ FAST_LARGE_PIXELS = 2_000_000     # images above this are searched on a downscal
 FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
+IR_QUICK_FIRST_WIDTH = 200        # IR wider than this (up to 400 px) tries a quick lcn@1x search first
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
 MIN_ALTERNATION = 0.9             # cell_alternation below this: a grid laid across the squares
 GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
@@ -173,12 +174,18 @@ def local_contrast(img8: np.ndarray, sigma_px: float) -> np.ndarray:
 
 def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
                   fast_large: bool | None, *, half_first: bool = True) -> list[tuple[str, str, float]]:
-    """The grid-search attempts, in order: (detector "sb"|"classic", preparation
+    """The grid-search attempts, in order: (detector "sb"|"sbq"|"classic", preparation
     "stretch"|"lcn"|"lcn2", resampling factor). The first that finds the board wins.
+    "sbq" is SB without CALIB_CB_EXHAUSTIVE (quick: 0.7x the time; where it misses, the
+    exhaustive attempts that follow still run).
 
     Measured (docs/detection.md): on real dark IR, local contrast normalisation ("lcn")
     at 1-2x finds boards a global stretch misses (digua-tof-rgb 9/9 against 1/9,
     poveryang-tof100 15/15 against 10/15); low-resolution IR is upsampled 2-3x.
+    320x240-class IR (IR_QUICK_FIRST_WIDTH < w <= 400) starts with a quick SB on lcn at 1x:
+    the grid is only the start of the saddle refinement on the original pixels, and a 1x
+    start refines to the same corners as a 2x one (median difference 0.003 px, seeds 0-2 of
+    the default synth) at a third of the search time (docs/detection.md).
     ``half_first``: RGB of HALF_FIRST_SIDE px or more is searched at 0.5x first (the saddle
     refinement then works at full resolution; without it, ``refine="none"``, the corners are
     the detector's, so the search starts at full size).
@@ -196,6 +203,8 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
     if camera == "ir" and w <= 400:
         out = [("sb", "lcn", 2.0), ("sb", "stretch", float(IR_UPSAMPLE)), ("sb", "lcn", 1.0),
                ("sb", "stretch", 1.0)]
+        if w > IR_QUICK_FIRST_WIDTH:
+            out.insert(0, ("sbq", "lcn", 1.0))
         if w <= 200:
             out.append(("sb", "stretch", 4.0))
         return out + [("sb", "lcn", float(IR_UPSAMPLE)), ("classic", "stretch", float(IR_UPSAMPLE)),
@@ -357,8 +366,8 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
             if prep not in prepared:
                 prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], prep))
             small = _resample(prepared[prep], f)
-            if kind == "sb":
-                c = _find_sb(small, size, accuracy=accuracy)
+            if kind in ("sb", "sbq"):
+                c = _find_sb(small, size, accuracy=accuracy, exhaustive=(kind == "sb"))
             else:  # later classic attempts first check quickly that a board is there at all
                 c = _find_classic(small, size, fast_check=classic_tried)
                 classic_tried = True
@@ -726,34 +735,44 @@ def refine_saddle(image: np.ndarray, points: np.ndarray, row_dir: np.ndarray, co
         M, J = _saddle_model(P, X, Y, dx, dy, True)
         res = I - M
         cost = np.sum(Wt * res * res, axis=1, dtype=np.float64)
-        lam = np.full(K, 1e-3)
-        act = np.arange(K)  # corners still moving (a corner whose step is < 1e-4 px stops)
-        log_rad = np.log(np.maximum(rad, 1.0))
+        # the working set: the corners still moving (a corner whose step is < 1e-4 px stops)
+        # and their window arrays, gathered again only when a corner leaves it
+        act = np.arange(K)
+        Wa, Xa, Ya, dxa, dya, Ia, Ja, ra = Wt, X, Y, dx, dy, I, J, res
+        Pa, ca, la = P.copy(), cost, np.full(K, 1e-3)
+        lra = np.log(np.maximum(rad, 1.0))
+        tol = PASS0_STEP_PX if pass_ < passes - 1 else 1e-4
         for _ in range(iterations if pass_ == 0 else max(3, iterations // 2)):
-            Wa, Xa, Ya, dxa, dya = Wt[act], X[act], Y[act], dx[act], dy[act]
-            H, g = _normal_eq(J[act], Wa, res[act])
+            H, g = _normal_eq(Ja, Wa, ra)
             D = np.einsum("kii->ki", H)
-            la = lam[act]
             Hd = H + (la[:, None] * (D + 1e-12 * D.max(1, keepdims=True) + 1e-300))[:, :, None] * eye
             try:
                 delta = np.linalg.solve(Hd, g[..., None])[..., 0]
             except np.linalg.LinAlgError:
                 break
             delta[~np.isfinite(delta).all(1)] = 0.0
-            Pn = P[act] + delta
+            Pn = Pa + delta
             # edge blur bounded: below ~0.25 px the position gradient vanishes (sharpened
             # images), above the window it is meaningless
-            Pn[:, 4] = np.clip(Pn[:, 4], LOG_SIGMA_MIN, log_rad[act])
+            Pn[:, 4] = np.clip(Pn[:, 4], LOG_SIGMA_MIN, lra)
             Mn, Jn = _saddle_model(Pn, Xa, Ya, dxa, dya, True)
-            rn = I[act] - Mn
+            rn = Ia - Mn
             cn = np.sum(Wa * rn * rn, axis=1, dtype=np.float64)
-            better = np.isfinite(cn) & (cn < cost[act])
-            b = act[better]
-            P[b], J[b], res[b], cost[b] = Pn[better], Jn[better], rn[better], cn[better]
-            lam[act] = np.where(better, la * 0.3, la * 10.0)
-            act = act[~(np.abs(delta[:, :2]).max(1) < (PASS0_STEP_PX if pass_ < passes - 1 else 1e-4))]
-            if act.size == 0:
-                break
+            better = np.isfinite(cn) & (cn < ca)
+            if better.all():
+                Pa, Ja, ra, ca = Pn, Jn, rn, cn
+            elif better.any():
+                Pa[better], Ja[better], ra[better] = Pn[better], Jn[better], rn[better]
+                ca = np.where(better, cn, ca)
+            P[act] = Pa
+            la = np.where(better, la * 0.3, la * 10.0)
+            moving = ~(np.abs(delta[:, :2]).max(1) < tol)
+            if not moving.all():
+                act = act[moving]
+                if act.size == 0:
+                    break
+                Wa, Xa, Ya, dxa, dya, Ia = Wa[moving], Xa[moving], Ya[moving], dxa[moving], dya[moving], Ia[moving]
+                Ja, ra, Pa, ca, la, lra = Ja[moving], ra[moving], Pa[moving], ca[moving], la[moving], lra[moving]
         P[:, :2] += ctr  # back to image px
         sigma = np.exp(P[:, 4])
         moved = np.linalg.norm(P[:, :2] - p0, axis=1)
