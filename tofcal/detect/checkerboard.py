@@ -40,7 +40,7 @@ FAST_LARGE_PIXELS = 2_000_000     # images above this are searched on a downscal
 FAST_LARGE_TARGET = 1280          # ... whose longer side is about this many px
 IR_UPSAMPLE_MAX_WIDTH = 640       # IR up to twice this width is tried at 1-2x
 IR_UPSAMPLE = 3                   # IR up to 400 px wide: the stretch is searched at 3x
-IR_QUICK_FIRST_WIDTH = 200        # IR wider than this (up to 400 px) tries a quick lcn@1x search first
+IR_QUICK_MIN_WIDTH = 200          # IR wider than this (up to 400 px) starts with the quick SB at 2x
 RGB_SMALL_UPSAMPLE = 2            # second attempt for small images (<= 640 px wide)
 MIN_ALTERNATION = 0.9             # cell_alternation below this: a grid laid across the squares
 GRID_RESIDUAL_FRAC = 0.1          # a corner this far (x spacing) from its neighbours' prediction is off
@@ -182,10 +182,10 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
     Measured (docs/detection.md): on real dark IR, local contrast normalisation ("lcn")
     at 1-2x finds boards a global stretch misses (digua-tof-rgb 9/9 against 1/9,
     poveryang-tof100 15/15 against 10/15); low-resolution IR is upsampled 2-3x.
-    320x240-class IR (IR_QUICK_FIRST_WIDTH < w <= 400) starts with a quick SB on lcn at 1x:
-    the grid is only the start of the saddle refinement on the original pixels, and a 1x
-    start refines to the same corners as a 2x one (median difference 0.003 px, seeds 0-2 of
-    the default synth) at a third of the search time (docs/detection.md).
+    320x240-class IR (IR_QUICK_MIN_WIDTH < w <= 400) starts with the quick SB on lcn at 2x:
+    there it gave the exhaustive search's grid to the last bit (default synth, seeds 0-2,
+    60/60 views) in 0.85x the time; where it finds nothing the exhaustive lcn@2x follows. At
+    160x120 it is not used: there it found a different grid in 1 of 20 views.
     ``half_first``: RGB of HALF_FIRST_SIDE px or more is searched at 0.5x first (the saddle
     refinement then works at full resolution; without it, ``refine="none"``, the corners are
     the detector's, so the search starts at full size).
@@ -203,8 +203,8 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
     if camera == "ir" and w <= 400:
         out = [("sb", "lcn", 2.0), ("sb", "stretch", float(IR_UPSAMPLE)), ("sb", "lcn", 1.0),
                ("sb", "stretch", 1.0)]
-        if w > IR_QUICK_FIRST_WIDTH:
-            out.insert(0, ("sbq", "lcn", 1.0))
+        if w > IR_QUICK_MIN_WIDTH:
+            out.insert(0, ("sbq", "lcn", 2.0))
         if w <= 200:
             out.append(("sb", "stretch", 4.0))
         return out + [("sb", "lcn", float(IR_UPSAMPLE)), ("classic", "stretch", float(IR_UPSAMPLE)),
