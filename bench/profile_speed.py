@@ -11,7 +11,9 @@ On one default-like set (``tofcal synth`` pair rig: checkerboard 9x6 / 40 mm, 12
   image, best of ``--repeat`` per image in CPU time (process_time: on a loaded machine the
   work, not the waiting for a core); median corner error against the true projections and
   the number found, for both;
-- per stage, as the bench's Time section does: detect (``detect_set``, default jobs), the joint
+- per stage, as the bench's Time section does: detect (``detect_set``, default jobs and
+  ``jobs=1`` side by side: the default uses every core, so read its wall-time ratio on an
+  otherwise idle machine only), the joint
   solve with depth, the report stage (bench.timing.report_stage), against the OpenCV-only
   pipeline (the faster of its two variants, bench.solvers), best of ``--repeat`` each, in wall
   time and in CPU time (this process and its joined children: the detection workers);
@@ -123,6 +125,10 @@ def stages(cs, board, folder, *, repeat: int, work: Path) -> dict:
     from bench.detection import detection_stats
     from tofcal.detect.stage import detect_set
 
+    # detection with one process (--jobs 1) and with the default (one per core), side by side:
+    # the default spends both cores, so its wall time is the one the goal is read on only
+    # when the machine is otherwise idle; the CPU time says what the work costs
+    t_det1, c_det1, _ = _best2(lambda: detect_set(cs, board, progress=False, jobs=1), repeat)
     t_det, c_det, ds = _best2(lambda: detect_set(cs, board, progress=False), repeat)
     t_sol, c_sol, sol = _best2(lambda: solvers.tofcal_stereo(cs, ds, board, use_depth=True), repeat)
     if not sol.get("ok"):
@@ -141,9 +147,11 @@ def stages(cs, board, folder, *, repeat: int, work: Path) -> dict:
     return {"detect_s": t_det, "solve_s": t_sol, "report_s": t_rep, "total_s": total,
             "opencv_s": t_cv, "opencv_flags_s": t_cvf, "opencv_best_s": cv_best,
             "ratio": total / cv_best, "ratio_without_report": (t_det + t_sol) / cv_best,
+            "detect_jobs1_s": t_det1, "ratio_without_report_jobs1": (t_det1 + t_sol) / cv_best,
             "cpu_s": {"detect": c_det, "solve": c_sol, "report": c_rep, "total": total_cpu,
                       "opencv": c_cv, "opencv_flags": c_cvf, "opencv_best": cv_best_cpu,
-                      "ratio": total_cpu / cv_best_cpu, "ratio_without_report": (c_det + c_sol) / cv_best_cpu},
+                      "ratio": total_cpu / cv_best_cpu, "ratio_without_report": (c_det + c_sol) / cv_best_cpu,
+                      "detect_jobs1": c_det1, "ratio_without_report_jobs1": (c_det1 + c_sol) / cv_best_cpu},
             "detection": {c: {k: e[k] for k in ("found", "total", "median_err_px", "p95_err_px")}
                           for c, e in detection_stats(ds, truth, board).items()},
             "accuracy": {"t_err_mm": cmp.get("t_err_mm"), "r_err_deg": cmp.get("r_err_deg"),
@@ -209,7 +217,11 @@ def main(argv=None) -> int:
     if "stages" not in skip or a.profile:
         st, ds, sol = stages(cs, board, folder, repeat=a.repeat, work=work)
         res["stages"] = st
-        print(f"detect {st['detect_s']:.2f} solve {st['solve_s']:.2f} report {st['report_s']:.2f} = "
+        print(f"calibrate stereo (detect + solve) / OpenCV-only pipeline, wall: {st['ratio_without_report']:.3f} "
+              f"(default jobs), {st['ratio_without_report_jobs1']:.3f} (--jobs 1); CPU: "
+              f"{st['cpu_s']['ratio_without_report']:.3f} / {st['cpu_s']['ratio_without_report_jobs1']:.3f}",
+              flush=True)
+        print(f"detect {st['detect_s']:.2f} (--jobs 1: {st['detect_jobs1_s']:.2f}) solve {st['solve_s']:.2f} report {st['report_s']:.2f} = "
               f"{st['total_s']:.2f} s; OpenCV {st['opencv_s']:.2f} / flags {st['opencv_flags_s']:.2f}; "
               f"ratio {st['ratio']:.3f} (without report {st['ratio_without_report']:.3f})", flush=True)
         c = st["cpu_s"]
