@@ -176,15 +176,15 @@ def grid_attempts(w: int, h: int, camera: str, upsample: float | None,
                   fast_large: bool | None, *, half_first: bool = True) -> list[tuple[str, str, float]]:
     """The grid-search attempts, in order: (detector "sb"|"sbq"|"classic", preparation
     "stretch"|"lcn"|"lcn2", resampling factor). The first that finds the board wins.
-    "sbq" is SB without CALIB_CB_EXHAUSTIVE (quick: 0.7x the time; where it misses, the
-    exhaustive attempts that follow still run).
+    "sbq" is SB without CALIB_CB_EXHAUSTIVE (quicker; where it finds nothing, the exhaustive
+    attempts that follow still run).
 
     Measured (docs/detection.md): on real dark IR, local contrast normalisation ("lcn")
     at 1-2x finds boards a global stretch misses (digua-tof-rgb 9/9 against 1/9,
     poveryang-tof100 15/15 against 10/15); low-resolution IR is upsampled 2-3x.
     320x240-class IR (IR_QUICK_MIN_WIDTH < w <= 400) starts with the quick SB on lcn at 2x:
-    there it gave the exhaustive search's grid to the last bit (default synth, seeds 0-2,
-    60/60 views) in 0.85x the time; where it finds nothing the exhaustive lcn@2x follows. At
+    there it gave the exhaustive search's grid to the last bit (default synth, seeds 0-2: 59
+    of 60 views, the 60th fell through to the exhaustive lcn@2x) in 0.85x the time. At
     160x120 it is not used: there it found a different grid in 1 of 20 views.
     ``half_first``: RGB of HALF_FIRST_SIDE px or more is searched at 0.5x first (the saddle
     refinement then works at full resolution; without it, ``refine="none"``, the corners are
