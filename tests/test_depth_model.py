@@ -13,7 +13,17 @@ from tofcal.rig import DepthModel
 from tofcal.depth_model import REGISTRY, get_model, max_abs_error
 from tofcal.solve.depth_samples import board_region_mask, extract_depth_samples
 
-PARAMS = {"scale_offset": [1.006, -8.0], "offset": [4.5], "scale_offset_quadratic": [0.995, 6.0, 2.5]}
+PARAMS = {"scale_offset": [1.006, -8.0], "offset": [4.5], "scale_offset_quadratic": [0.995, 6.0, 2.5],
+          "scale_offset_wiggle": [1.003, -5.0, 4.0, -2.5],
+          "scale_offset_pixel": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0]}
+
+
+def _pix_n(n: int) -> np.ndarray:
+    return np.random.default_rng(3).uniform(-1, 1, (n, 2))
+
+
+def test_every_registered_model_has_test_parameters():
+    assert set(PARAMS) == set(REGISTRY)
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
@@ -21,8 +31,12 @@ def test_inverse_round_trips(name):
     m = get_model(name)
     p = np.array(PARAMS[name])
     true = np.linspace(300, 4000, 50)
-    meas = m.measured_from_true(p, true)
-    assert np.allclose(m.apply(p, meas), true, atol=1e-8)
+    pn = _pix_n(50)
+    meas = m.measured_from_true(p, true, pix_n=pn)
+    assert np.allclose(m.apply(p, meas, pix_n=pn), true, atol=1e-8)
+    # images: any shape with pix_n of that shape + (2,)
+    img = true.reshape(5, 10)
+    assert np.allclose(m.measured_from_true(p, img, pix_n=pn.reshape(5, 10, 2)), meas.reshape(5, 10))
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
@@ -30,15 +44,63 @@ def test_jacobian_of_the_inverse(name):
     m = get_model(name)
     p = np.array(PARAMS[name])
     true = np.linspace(500, 2500, 7)
-    meas, dp, dt = m.jacobian_measured_from_true(p, true)
+    pn = _pix_n(7)
+    meas, dp, dt = m.jacobian_measured_from_true(p, true, pix_n=pn)
     h = 1e-6
     for j in range(m.n_params):
         e = np.zeros_like(p)
         e[j] = h * max(1.0, abs(p[j]))
-        fd = (m.measured_from_true(p + e, true) - m.measured_from_true(p - e, true)) / (2 * e[j])
+        fd = (m.measured_from_true(p + e, true, pix_n=pn) - m.measured_from_true(p - e, true, pix_n=pn)) / (2 * e[j])
         assert np.allclose(dp[:, j], fd, rtol=1e-6, atol=1e-6)
-    fd = (m.measured_from_true(p, true + 1e-3) - m.measured_from_true(p, true - 1e-3)) / 2e-3
+    fd = (m.measured_from_true(p, true + 1e-3, pix_n=pn) - m.measured_from_true(p, true - 1e-3, pix_n=pn)) / 2e-3
     assert np.allclose(dt, fd, rtol=1e-7)
+
+
+def test_pixel_model_needs_the_pixels_and_depth_only_models_ignore_them():
+    from tofcal.depth_model import normalized_pixel, pixel_grid
+
+    m = get_model("scale_offset_pixel")
+    p = np.array(PARAMS["scale_offset_pixel"])
+    assert m.needs_pixel and not get_model("scale_offset").needs_pixel
+    with pytest.raises(InputError, match="needs the pixel position"):
+        m.apply(p, np.array([1000.0]))
+    with pytest.raises(InputError, match="pixel positions"):
+        m.apply(p, np.array([1000.0, 1100.0]), pix_n=np.zeros((3, 2)))
+    # the image's outer edges at -1 / +1, its centre at 0 (OpenCV pixel centres)
+    assert np.allclose(normalized_pixel(np.array([[-0.5, -0.5], [511.5, 423.5], [255.5, 211.5]]), (512, 424)),
+                       [[-1, -1], [1, 1], [0, 0]])
+    g = pixel_grid((4, 3))
+    assert g.shape == (3, 4, 2) and np.allclose(g[0, 0], [-0.75, -2 / 3]) and np.allclose(g[2, 3], [0.75, 2 / 3])
+    # at the image centre the pixel terms vanish; at the right edge x = 1 adds c_x + c_xx
+    assert m.apply(p, np.array([1000.0]), pix_n=np.zeros((1, 2)))[0] == pytest.approx(1.004 * 1000 - 6.0)
+    assert m.apply(p, np.array([1000.0]), pix_n=np.array([[1.0, 0.0]]))[0] == pytest.approx(1004 - 6 - 5 + 3)
+    so = get_model("scale_offset")
+    assert np.allclose(so.apply(np.array([1.0, 2.0]), np.array([5.0]), pix_n=np.ones((1, 2))), [7.0])
+    dm = DepthModel(kind="scale_offset_pixel", params=p)
+    assert dm.needs_pixel and DepthModel.from_dict(dm.to_dict()) == dm
+
+
+def test_wiggle_period_is_the_modulation_alias_and_is_checked_on_read():
+    from tofcal.depth_model import WIGGLE_PERIOD_MM
+
+    m = get_model("scale_offset_wiggle")
+    # c / (8 f) at 80 MHz
+    assert WIGGLE_PERIOD_MM == pytest.approx(468.43, abs=0.01)
+    d = m.to_dict(np.array(PARAMS["scale_offset_wiggle"]))
+    assert d["period_mm"] == pytest.approx(WIGGLE_PERIOD_MM)
+    assert np.allclose(m.params_from_dict(d), PARAMS["scale_offset_wiggle"])
+    with pytest.raises(InputError, match="period_mm 300"):
+        m.params_from_dict({**d, "period_mm": 300.0})
+    # one period on: the same wiggle
+    p = np.array([1.0, 0.0, 4.0, -2.5])
+    a = m.apply(p, np.array([1000.0, 1000.0 + WIGGLE_PERIOD_MM])) - np.array([1000.0, 1000.0 + WIGGLE_PERIOD_MM])
+    assert a[0] == pytest.approx(a[1])
+
+
+def test_max_abs_error_spans_the_image_for_pixel_models():
+    m, so = get_model("scale_offset_pixel"), get_model("scale_offset")
+    p = np.array([1.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])  # 10 mm at the top / bottom edge
+    assert max_abs_error(m, p, so, np.array([1.0, 0.0])) == pytest.approx(10.0)
 
 
 def test_scale_offset_matches_rig_depth_model():

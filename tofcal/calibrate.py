@@ -853,7 +853,7 @@ def self_checked(once, cs: CaptureSet, brd: Board, opt, *, progress: bool = Fals
     The findings are in ``job.checks`` (:func:`_store_checks` writes them into the results)."""
     from .check.selfcheck import (Finding, depth_kind_fits, depth_trend, disagreeing_views, fit_depth_model,
                                   noise_ratios)
-    from .depth_model import get_model
+    from .depth_model import get_model, normalized_pixel
 
     note = on_note or (lambda m: None)
     job = once(cs, brd, opt, progress=progress, on_note=on_note)
@@ -927,13 +927,14 @@ def self_checked(once, cs: CaptureSet, brd: Board, opt, *, progress: bool = Fals
             if samples is not None:
                 pix, meas, z, norm = samples
                 chosen = block.get("depth_kind") or d.get("depth_kind") or "z"
-                med, f = depth_kind_fits(meas, z, norm, model, chosen=chosen, camera=cam)
+                pix_n = normalized_pixel(pix, tuple(block["image_size"]))
+                med, f = depth_kind_fits(meas, z, norm, model, chosen=chosen, camera=cam, pix_n=pix_n)
                 findings += f
                 d.setdefault("checks", {}).setdefault("depth_kind_median_abs_mm", {})[cam] = med
                 # the same planes (the camera's own calibration, no depth in it): what the joint
                 # solve may have absorbed into the intrinsics and poses
                 true = z * (norm if chosen == "radial" else 1.0)
-                _, res = fit_depth_model(model, meas, true)
+                _, res = fit_depth_model(model, meas, true, pix_n=pix_n)
                 for f in depth_trend(pix, true, res, tuple(block["image_size"]), camera=cam):
                     f.check += "_alone"
                     f.message = (f"with the board planes from the {cam}-only calibration: " + f.message

@@ -10,6 +10,14 @@ the parameters and to ``true``: the depth residual is ``measured - measured_from
 Every model gives the forward map and its derivatives; the inverse defaults to Newton
 iterations on the forward map and its Jacobian follows from the implicit function theorem,
 so adding a model means writing ``apply`` and ``d_apply`` only.
+
+Some models depend on more than the depth (issue 16): on the **pixel position** of the
+sample in the ToF image (``pix_n``, :func:`normalized_pixel`: the raw, distorted pixel
+scaled to -1..1 over the image; a term fixed to the sensor's pixel grid, so it does not move
+with the intrinsics the joint solve estimates, and register / fuse / validate only need the
+pixel grid) or on the **measured distance** beyond a line (a wiggle). Every call takes
+``pix_n`` (and ``amplitude``) as keyword arguments; models without such terms ignore them,
+models with them raise InputError when they are missing (``needs_pixel``).
 """
 
 from __future__ import annotations
@@ -34,39 +42,58 @@ class DepthCorrection:
     param_names: tuple[str, ...]
     identity: tuple[float, ...]
 
+    needs_pixel = False  # the correction depends on the pixel position (pix_n)
+
     @property
     def n_params(self) -> int:
         return len(self.param_names)
 
+    def _pixel(self, pix_n: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+        """``pix_n`` as an array of shape ``shape + (2,)``; InputError when missing or mis-shaped."""
+        if pix_n is None:
+            raise InputError(f"depth model {self.name} needs the pixel position of each depth sample")
+        p = np.asarray(pix_n, float)
+        if p.shape != tuple(shape) + (2,):
+            raise InputError(f"depth model {self.name}: pixel positions {p.shape} for depths {tuple(shape)}")
+        return p
+
     # --- forward model: true = f(params, measured) ---------------------------------
-    def apply(self, params: np.ndarray, measured_mm: np.ndarray) -> np.ndarray:
-        """(N,) true depth, mm, from (N,) measured depth, mm."""
+    def apply(self, params: np.ndarray, measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None,
+              amplitude: np.ndarray | None = None) -> np.ndarray:
+        """True depth, mm, from measured depth, mm (any shape; ``pix_n`` that shape + (2,))."""
         raise NotImplementedError
 
-    def d_apply(self, params: np.ndarray, measured_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(d true / d params (N, P), d true / d measured (N,))."""
+    def d_apply(self, params: np.ndarray, measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None,
+                amplitude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(d true / d params (N, P), d true / d measured (N,)) for (N,) samples."""
         raise NotImplementedError
 
     # --- inverse ---------------------------------------------------------------------
     def measured_from_true(self, params: np.ndarray, true_mm: np.ndarray, *,
+                           pix_n: np.ndarray | None = None, amplitude: np.ndarray | None = None,
                            iterations: int = 20) -> np.ndarray:
-        """(N,) depth the sensor reports for a surface truly at (N,) ``true_mm``."""
+        """Depth the sensor reports for a surface truly at ``true_mm`` (any shape)."""
         t = np.asarray(true_mm, float)
+        shape = t.shape
+        t = t.ravel()
+        pn = None if pix_n is None else np.asarray(pix_n, float).reshape(-1, 2)
+        am = None if amplitude is None else np.asarray(amplitude, float).ravel()
         m = t.copy()
         for _ in range(iterations):
-            f = self.apply(params, m) - t
-            _, dm = self.d_apply(params, m)
+            f = self.apply(params, m, pix_n=pn, amplitude=am) - t
+            _, dm = self.d_apply(params, m, pix_n=pn, amplitude=am)
             step = f / dm
             m = m - step
-            if np.all(np.abs(step) < 1e-9 * (1.0 + np.abs(m))):
+            if np.all(np.abs(step[np.isfinite(step)]) < 1e-9 * (1.0 + np.abs(m[np.isfinite(step)]))):
                 break
-        return m
+        return m.reshape(shape)
 
-    def jacobian_measured_from_true(self, params: np.ndarray, true_mm: np.ndarray
+    def jacobian_measured_from_true(self, params: np.ndarray, true_mm: np.ndarray, *,
+                                    pix_n: np.ndarray | None = None, amplitude: np.ndarray | None = None
                                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(measured (N,), d measured / d params (N, P), d measured / d true (N,))."""
-        m = self.measured_from_true(params, true_mm)
-        dp, dm = self.d_apply(params, m)
+        m = self.measured_from_true(params, true_mm, pix_n=pix_n, amplitude=amplitude)
+        dp, dm = self.d_apply(params, m, pix_n=pix_n, amplitude=amplitude)
         return m, -dp / dm[:, None], 1.0 / dm
 
     # --- results file --------------------------------------------------------------
@@ -85,15 +112,15 @@ class DepthCorrection:
 class ScaleOffset(DepthCorrection):
     """``true = scale * measured + offset_mm``."""
 
-    def apply(self, params, measured_mm):
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         s, o = params[0], params[1]
         return s * np.asarray(measured_mm, float) + o
 
-    def d_apply(self, params, measured_mm):
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
         return np.column_stack([m, np.ones_like(m)]), np.full_like(m, params[0])
 
-    def measured_from_true(self, params, true_mm, *, iterations: int = 20):
+    def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
         s, o = params[0], params[1]
         return (np.asarray(true_mm, float) - o) / s
 
@@ -101,14 +128,14 @@ class ScaleOffset(DepthCorrection):
 class Offset(DepthCorrection):
     """``true = measured + offset_mm`` (a sensor with a trusted scale)."""
 
-    def apply(self, params, measured_mm):
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         return np.asarray(measured_mm, float) + params[0]
 
-    def d_apply(self, params, measured_mm):
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
         return np.ones((len(m), 1)), np.ones_like(m)
 
-    def measured_from_true(self, params, true_mm, *, iterations: int = 20):
+    def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
         return np.asarray(true_mm, float) - params[0]
 
 
@@ -121,16 +148,87 @@ class ScaleOffsetQuadratic(DepthCorrection):
 
     centre_mm = 1500.0
 
-    def apply(self, params, measured_mm):
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
         u = (m - self.centre_mm) / 1000.0
         return params[0] * m + params[1] + params[2] * u * u
 
-    def d_apply(self, params, measured_mm):
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
         u = (m - self.centre_mm) / 1000.0
         return (np.column_stack([m, np.ones_like(m), u * u]),
                 params[0] + 2.0 * params[2] * u / 1000.0)
+
+
+class ScaleOffsetPixel(DepthCorrection):
+    """``true = scale * m + offset_mm + c_x x + c_y y + c_xx x^2 + c_xy x y + c_yy y^2`` (mm),
+    with (x, y) = ``pix_n`` the sample's pixel scaled to -1..1 over the ToF image
+    (:func:`normalized_pixel`).
+
+    The pixel-position error of a real ToF sensor (illumination and sensor-plane timing
+    differences, the Kinect v2's ~25 mm across the image) as a quadratic surface over the
+    image: fixed to the pixel grid (the raw pixel, not the undistorted ray, so it does not
+    trade against the intrinsics the joint solve moves); 5 terms, well determined by a few
+    hundred samples per view spread over boards at different places in the image.
+    """
+
+    needs_pixel = True
+
+    def _terms(self, pix_n, shape) -> np.ndarray:
+        p = self._pixel(pix_n, shape)
+        x, y = p[..., 0], p[..., 1]
+        return np.stack([x, y, x * x, x * y, y * y], axis=-1)
+
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        return params[0] * m + params[1] + self._terms(pix_n, m.shape) @ np.asarray(params[2:7], float)
+
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        return (np.column_stack([m, np.ones_like(m), self._terms(pix_n, m.shape)]),
+                np.full_like(m, params[0]))
+
+    def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
+        t = np.asarray(true_mm, float)
+        return (t - params[1] - self._terms(pix_n, t.shape) @ np.asarray(params[2:7], float)) / params[0]
+
+
+#: The wiggle's period (mm of measured distance): a four-bucket ToF sensor with a square-ish
+#: modulation aliases its 3rd and 5th harmonics into an error in 4 x the phase, a period of
+#: c / (8 f) in distance; f = 80 MHz (the Kinect v2's middle frequency): 468.4 mm.
+WIGGLE_MODULATION_MHZ = 80.0
+WIGGLE_PERIOD_MM = 299_792_458.0e3 / (8.0 * WIGGLE_MODULATION_MHZ * 1e6)
+
+
+class ScaleOffsetWiggle(DepthCorrection):
+    """``true = scale * m + offset_mm + a_mm sin(2 pi m / P) + b_mm cos(2 pi m / P)`` with m the
+    measured distance and P = :data:`WIGGLE_PERIOD_MM` fixed (the distance-dependent
+    "wiggling" of four-bucket ToF: a sinusoid, linear in its two amplitudes, with the period
+    the modulation frequency sets, rather than a spline whose knots the few board distances of
+    a calibration set cannot place)."""
+
+    period_mm = WIGGLE_PERIOD_MM
+
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        ph = 2.0 * np.pi * m / self.period_mm
+        return params[0] * m + params[1] + params[2] * np.sin(ph) + params[3] * np.cos(ph)
+
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        ph = 2.0 * np.pi * m / self.period_mm
+        k = 2.0 * np.pi / self.period_mm
+        return (np.column_stack([m, np.ones_like(m), np.sin(ph), np.cos(ph)]),
+                params[0] + k * (params[2] * np.cos(ph) - params[3] * np.sin(ph)))
+
+    def to_dict(self, params, std=None):
+        return {**super().to_dict(params, std), "period_mm": float(self.period_mm)}
+
+    def params_from_dict(self, d):
+        if "period_mm" in d and abs(float(d["period_mm"]) - self.period_mm) > 1e-6 * self.period_mm:
+            raise InputError(f"depth model {self.name}: period_mm {d['period_mm']} is not the {self.period_mm:.1f} "
+                             "mm tofcal's wiggle uses")
+        return super().params_from_dict(d)
 
 
 REGISTRY: dict[str, DepthCorrection] = {
@@ -138,7 +236,28 @@ REGISTRY: dict[str, DepthCorrection] = {
     "offset": Offset("offset", ("offset_mm",), (0.0,)),
     "scale_offset_quadratic": ScaleOffsetQuadratic(
         "scale_offset_quadratic", ("scale", "offset_mm", "quad_mm"), (1.0, 0.0, 0.0)),
+    "scale_offset_wiggle": ScaleOffsetWiggle(
+        "scale_offset_wiggle", ("scale", "offset_mm", "wiggle_sin_mm", "wiggle_cos_mm"), (1.0, 0.0, 0.0, 0.0)),
+    "scale_offset_pixel": ScaleOffsetPixel(
+        "scale_offset_pixel", ("scale", "offset_mm", "pixel_x_mm", "pixel_y_mm", "pixel_xx_mm", "pixel_xy_mm",
+                               "pixel_yy_mm"), (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
 }
+
+
+def normalized_pixel(pixel_px: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Pixel positions (..., 2) (u, v), px (OpenCV centres, docs/conventions.md) scaled to
+    -1..1 over an image of ``image_size`` (w, h): ``x = (2 u + 1 - w) / w``, the same for y
+    (the image's outer edges at -1 and 1): the ``pix_n`` of the pixel-position depth models."""
+    p = np.asarray(pixel_px, float)
+    w, h = float(image_size[0]), float(image_size[1])
+    return np.stack([(2.0 * p[..., 0] + 1.0 - w) / w, (2.0 * p[..., 1] + 1.0 - h) / h], axis=-1)
+
+
+def pixel_grid(image_size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 2) ``pix_n`` of every pixel of an image of ``image_size`` (w, h)."""
+    w, h = int(image_size[0]), int(image_size[1])
+    v, u = np.mgrid[0:h, 0:w]
+    return normalized_pixel(np.stack([u, v], axis=-1), (w, h))
 
 
 def get_model(name: str) -> DepthCorrection:
@@ -202,13 +321,23 @@ class DepthModel:
     def offset_mm(self) -> float:
         return dict(zip(self._model.param_names, self._params)).get("offset_mm", 0.0)
 
-    def apply(self, z_measured_mm: np.ndarray) -> np.ndarray:
-        """Corrected depth (mm) from measured depth (mm)."""
-        return self._model.apply(self.params, np.asarray(z_measured_mm, dtype=float))
+    @property
+    def needs_pixel(self) -> bool:
+        """The correction depends on the pixel position: pass ``pix_n`` (:func:`normalized_pixel`)."""
+        return self._model.needs_pixel
 
-    def measured_from_true(self, z_true_mm: np.ndarray) -> np.ndarray:
-        """The depth the sensor reports for a surface truly at ``z_true_mm``."""
-        return self._model.measured_from_true(self.params, np.asarray(z_true_mm, dtype=float))
+    def apply(self, z_measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None,
+              amplitude: np.ndarray | None = None) -> np.ndarray:
+        """Corrected depth (mm) from measured depth (mm), any shape; ``pix_n`` that shape + (2,)
+        (:func:`normalized_pixel` / :func:`pixel_grid`), needed when :attr:`needs_pixel`."""
+        return self._model.apply(self.params, np.asarray(z_measured_mm, dtype=float), pix_n=pix_n,
+                                 amplitude=amplitude)
+
+    def measured_from_true(self, z_true_mm: np.ndarray, *, pix_n: np.ndarray | None = None,
+                           amplitude: np.ndarray | None = None) -> np.ndarray:
+        """The depth the sensor reports for a surface truly at ``z_true_mm`` (as :meth:`apply`)."""
+        return self._model.measured_from_true(self.params, np.asarray(z_true_mm, dtype=float), pix_n=pix_n,
+                                              amplitude=amplitude)
 
     def to_dict(self) -> dict:
         return self._model.to_dict(self.params)
@@ -231,9 +360,17 @@ class DepthModel:
 
 def max_abs_error(model: DepthCorrection, params: np.ndarray, true_model: DepthCorrection,
                   true_params: np.ndarray, *, lo_mm: float = 500.0, hi_mm: float = 2500.0,
-                  n: int = 201) -> float:
-    """Worst |difference| (mm) of two corrections' true depth over measured depths lo..hi."""
+                  n: int = 201, pixel_steps: int = 9) -> float:
+    """Worst |difference| (mm) of two corrections' true depth over measured depths lo..hi
+    and, when either depends on the pixel position, over a ``pixel_steps`` square grid of
+    pixel positions spanning the image (-1..1)."""
     if hi_mm <= lo_mm:
         raise InputError(f"depth range must be increasing, got {lo_mm}..{hi_mm} mm")
     m = np.linspace(lo_mm, hi_mm, n)
-    return float(np.max(np.abs(model.apply(params, m) - true_model.apply(true_params, m))))
+    if model.needs_pixel or true_model.needs_pixel:
+        g = np.linspace(-1.0, 1.0, pixel_steps)
+        pn = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+        m, pn = np.repeat(m, len(pn)), np.tile(pn, (n, 1))
+    else:
+        pn = None
+    return float(np.max(np.abs(model.apply(params, m, pix_n=pn) - true_model.apply(true_params, m, pix_n=pn))))

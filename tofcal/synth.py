@@ -32,6 +32,7 @@ from .board import Board
 from .camera import CameraModel
 from .errors import InputError
 from .synth_optics import blur as _blur, vignette as _vignette
+from .depth_model import pixel_grid
 from .rig import DepthModel, Rig
 
 # Reference geometry: the default checkerboard's printed area (10 x 7 squares of 40 mm)
@@ -61,6 +62,10 @@ class SynthConfig:
         it 1.5 m behind the far end of the distance range.
     depth_scale, depth_offset_mm : the TRUE correction z_true = scale * z_measured + offset;
         the sensor reports ``DepthModel.measured_from_true(true)``.
+    depth_model_kind, depth_terms : a richer true correction (tofcal.depth_model): the
+        registered model ``depth_model_kind`` with the parameters (scale, offset, *terms),
+        e.g. ``"scale_offset_pixel"`` with its five pixel-position terms (mm) or
+        ``"scale_offset_wiggle"`` with its sine / cosine amplitudes (:func:`true_depth_model`).
     depth_kind : "z" (along the optical axis) or "radial" (from the optical centre).
     supersample, tof_supersample : sub-samples per pixel side (RGB, ToF).
     partial_views : how many of the views (the last ones) show the board partly outside the
@@ -84,6 +89,8 @@ class SynthConfig:
     wall_distance_mm: float | None = None
     depth_scale: float = 1.004
     depth_offset_mm: float = -6.0
+    depth_model_kind: str = "scale_offset"
+    depth_terms: tuple[float, ...] = ()
     depth_kind: str = "z"
     supersample: int = 4
     tof_supersample: int = 8
@@ -136,6 +143,8 @@ class SynthConfig:
             object.__setattr__(self, "distance_mm", (near, far))
         if self.depth_scale <= 0:
             raise InputError(f"synth: depth scale must be positive, got {self.depth_scale}")
+        object.__setattr__(self, "depth_terms", tuple(float(x) for x in self.depth_terms))
+        true_depth_model(self)  # the kind is registered and takes scale, offset and the terms
         if not 0 <= int(self.partial_views) <= int(self.n_views):
             raise InputError(f"synth: partial views must be between 0 and the {self.n_views} views, "
                              f"got {self.partial_views}")
@@ -190,8 +199,20 @@ def true_rig(cfg: SynthConfig) -> Rig:
     R_rgb_tof = R_from_rvec(np.radians([0.55, -0.8, 0.3]))
     t_rgb_tof_mm = np.array([38.0, -1.6, 2.3])
     return Rig(rgb=rgb, tof=tof, R_rgb_tof=R_rgb_tof, t_rgb_tof_mm=t_rgb_tof_mm,
-               depth_model=DepthModel(scale=cfg.depth_scale, offset_mm=cfg.depth_offset_mm),
-               depth_kind=cfg.depth_kind)
+               depth_model=true_depth_model(cfg), depth_kind=cfg.depth_kind)
+
+
+def true_depth_model(cfg: SynthConfig) -> DepthModel:
+    """The sensor's true depth correction: ``cfg.depth_model_kind`` with (scale, offset,
+    *depth_terms); InputError when the kind is unknown or takes another number of parameters."""
+    from .depth_model import get_model
+
+    m = get_model(cfg.depth_model_kind)
+    p = [cfg.depth_scale, cfg.depth_offset_mm, *cfg.depth_terms]
+    if m.param_names[:2] != ("scale", "offset_mm") or len(p) != m.n_params:
+        raise InputError(f"synth: depth model {m.name} takes {', '.join(m.param_names)}; the config gives scale, "
+                         f"offset and {len(cfg.depth_terms)} terms")
+    return DepthModel(kind=m.name, params=tuple(p))
 
 
 def distance_range_mm(cfg: SynthConfig) -> tuple[float, float]:
@@ -818,7 +839,8 @@ def tof_image_formation(amp: np.ndarray, amp_depth: np.ndarray, camera: CameraMo
     vig = _vignette(camera.image_size, cfg.tof_vignetting)
     amp, amp_depth = _blur(amp * vig, cfg.tof_blur_px), _blur(amp_depth * vig, cfg.tof_blur_px)
     depth_true = amp_depth / amp
-    depth = depth_model.measured_from_true(depth_true)
+    depth = depth_model.measured_from_true(
+        depth_true, pix_n=pixel_grid(camera.image_size) if depth_model.needs_pixel else None)
     if rng is not None:
         amp_n = amp + rng.standard_normal(amp.shape) * np.sqrt(cfg.ir_shot_gain * amp + cfg.ir_read_noise ** 2)
         depth = depth + rng.standard_normal(amp.shape) * cfg.depth_noise_k / np.sqrt(np.clip(amp, 1.0, None))

@@ -25,6 +25,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .errors import InputError
+from .depth_model import pixel_grid
 from .rig import DepthModel
 
 
@@ -64,6 +65,7 @@ def render_raw_bands(bands, camera: CameraModel, cfg, spec: RawSpec, rng: np.ran
     from .synth_optics import blur as _blur, vignette as _vignette
 
     w, h = camera.image_size
+    grid = pixel_grid((w, h)) if depth_model.needs_pixel else None
     f = np.asarray(spec.frequencies_mhz, float) * 1e6
     F = len(f)
     amp = np.empty((h, w))
@@ -76,7 +78,8 @@ def render_raw_bands(bands, camera: CameraModel, cfg, spec: RawSpec, rng: np.ran
         amp[r0:r1] = a.mean(axis=0)
         amp_r[r0:r1] = (a * r).mean(axis=0)
         spread[r0:r1] = r.max(axis=0) - r.min(axis=0)
-        r_meas = depth_model.measured_from_true(r)
+        r_meas = depth_model.measured_from_true(
+            r, pix_n=np.broadcast_to(grid[r0:r1], r.shape + (2,)) if grid is not None else None)
         for i in range(F):
             phi = (4 * np.pi * f[i] / C_MM_PER_S) * r_meas
             re[i, r0:r1] = (a * np.cos(phi)).mean(axis=0)

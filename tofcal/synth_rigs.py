@@ -24,7 +24,7 @@ import numpy as np
 from .camera import CameraModel
 from .errors import InputError
 from .rig import DepthModel
-from .synth import RigCamera, RigPose, SynthConfig, ViewPlan
+from .synth import RigCamera, RigPose, SynthConfig, ViewPlan, true_depth_model
 
 RIGS = ("pair", "robot", "phone")
 
@@ -257,7 +257,7 @@ def truth_cameras(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference:
 
     scfg = cfg.synth
     near, far = distance_range_mm(scfg)
-    depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
+    depth_model = true_depth_model(scfg)
     cams: dict[str, Any] = {}
     for name, cam in cameras.items():
         c = {"kind": cam.kind, **cam.model.to_dict(),
@@ -361,7 +361,7 @@ def synthesize_rig(cfg: RigSynthConfig, out_dir: str | os.PathLike, *, force: bo
     poses = sample_rig_poses(scfg, cameras, plan_views(cfg.rig, cameras, reference, scfg.n_views))
     _check_ties(poses, cameras, reference)
     truth = rig_truth_dict(cfg, cameras, reference, poses)
-    depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
+    depth_model = true_depth_model(scfg)
     files: dict[str, str] = {}
     for i, pose in enumerate(poses):
         images = render_rig_view(pose, cameras, scfg, view=i, depth_model=depth_model)

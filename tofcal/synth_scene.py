@@ -36,7 +36,7 @@ import numpy as np
 from .camera import CameraModel
 from .errors import InputError
 from .rig import DepthModel
-from .synth import RigCamera, SynthConfig
+from .synth import RigCamera, SynthConfig, true_depth_model
 
 PRIMITIVE_KINDS = ("wall", "rect", "box", "sphere")
 
@@ -474,7 +474,7 @@ def synthesize_scene(cfg, out_dir: str | os.PathLike, *, force: bool = False,
             for p in d.iterdir():
                 if p.suffix == ".json":
                     p.unlink()
-    depth_model = DepthModel(scale=scfg.depth_scale, offset_mm=scfg.depth_offset_mm)
+    depth_model = true_depth_model(scfg)
     files: dict[str, str] = {}
     views = []
     for i in range(scfg.n_views):

@@ -66,7 +66,7 @@ def unit_metrics(results: dict[str, Any]) -> tuple[dict[str, float | None], dict
         if cam.get("kind") == "tof" and dm and dm.get("estimated", True):
             dstd = dm.get("std") or {}
             for k, v in dm.items():
-                if k in ("kind", "std", "valid_range_mm", "estimated") or not isinstance(v, (int, float)):
+                if k in ("kind", "std", "valid_range_mm", "estimated", "period_mm") or not isinstance(v, (int, float)):
                     continue
                 m[f"{c}_depth_{_col(k)}"], s[f"{c}_depth_{_col(k)}"] = float(v), dstd.get(k)
     m["rig_rms_px"] = (rig_errors(results) or {}).get("rms_px")

@@ -195,21 +195,25 @@ def depth_trend(pixels_px: np.ndarray, distance_mm: np.ndarray, residual_mm: np.
     return out
 
 
-def fit_depth_model(model, measured_mm: np.ndarray, true_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fit_depth_model(model, measured_mm: np.ndarray, true_mm: np.ndarray, *,
+                    pix_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(params, residual = apply(params, measured) - true) of ``model`` (tofcal.depth_model)
-    fitted by robust least squares (soft L1 at 10 mm: gross outliers do not steer it)."""
+    fitted by robust least squares (soft L1 at 10 mm: gross outliers do not steer it);
+    ``pix_n`` (N, 2) the samples' scaled pixels (tofcal.depth_model.normalized_pixel), for
+    the pixel-position models."""
     from scipy.optimize import least_squares
 
     m = np.asarray(measured_mm, float)
     t = np.asarray(true_mm, float)
     p0 = np.array(model.identity, float)
-    sol = least_squares(lambda p: model.apply(p, m) - t, p0, jac=lambda p: model.d_apply(p, m)[0],
-                        loss="soft_l1", f_scale=10.0)
-    return sol.x, model.apply(sol.x, m) - t
+    sol = least_squares(lambda p: model.apply(p, m, pix_n=pix_n) - t, p0,
+                        jac=lambda p: model.d_apply(p, m, pix_n=pix_n)[0], loss="soft_l1", f_scale=10.0)
+    return sol.x, model.apply(sol.x, m, pix_n=pix_n) - t
 
 
 def depth_kind_fits(measured_mm: np.ndarray, z_plane_mm: np.ndarray, ray_norm: np.ndarray, model, *,
-                    chosen: str, camera: str = "tof", margin: float = 1.2) -> tuple[dict[str, float], list[Finding]]:
+                    chosen: str, camera: str = "tof", margin: float = 1.2, pix_n: np.ndarray | None = None
+                    ) -> tuple[dict[str, float], list[Finding]]:
     """The board-plane depth (z along each ray, and ``ray_norm`` = |ray| with z = 1) fitted to
     the measured depth as z and as radial with ``model``; a Finding when ``chosen`` is worse
     than the other by more than ``margin`` x (median absolute residual).
@@ -219,7 +223,7 @@ def depth_kind_fits(measured_mm: np.ndarray, z_plane_mm: np.ndarray, ray_norm: n
     med = {}
     for kind in ("z", "radial"):
         true = z_plane_mm * (ray_norm if kind == "radial" else 1.0)
-        _, res = fit_depth_model(model, measured_mm, true)
+        _, res = fit_depth_model(model, measured_mm, true, pix_n=pix_n)
         med[kind] = float(np.median(np.abs(res)))
     other = "radial" if chosen == "z" else "z"
     out = []

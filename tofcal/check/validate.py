@@ -375,6 +375,8 @@ def _measure(cal: _Cal, names: list[str], brd, pts, stems: list[str], depth_of, 
     if not transfer:
         notes.append("no view has the board found by two cameras: no transfer errors")
 
+    from ..depth_model import normalized_pixel
+
     # --- depth ------------------------------------------------------------------------------------
     depth_rows: list[dict[str, Any]] = []
     dres: dict[tuple[str, str], list[np.ndarray]] = {}
@@ -408,7 +410,7 @@ def _measure(cal: _Cal, names: list[str], brd, pts, stems: list[str], depth_of, 
                 if s.n == 0:
                     continue
                 pred = plane_depth_along_rays(s.pixels_px, cam_t, R_tb, t_tb, depth_kind=kind)
-                r = model.apply(params, s.measured_mm) - pred
+                r = model.apply(params, s.measured_mm, pix_n=normalized_pixel(s.pixels_px, cam_t.image_size)) - pred
                 depth_rows.append({"view": stem, "src": src, "tof": tof, **_depth_row(r),
                                    "distance_mm": float(np.median(pred))})
                 dres.setdefault((src, tof), []).append(r)

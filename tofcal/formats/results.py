@@ -427,8 +427,11 @@ def _check_per_view(pv: Any, what: str) -> None:
 
 
 def _check_depth_model(dm: Any, what: str) -> None:
+    from ..depth_model import REGISTRY
+
     dm = _object(dm, what)
-    for k in ("scale", "offset_mm"):
+    known = REGISTRY.get(dm.get("kind")) if isinstance(dm.get("kind"), str) else None
+    for k in ("scale", "offset_mm", "period_mm", *(known.param_names if known else ())):
         _number_or_null(dm.get(k), f"{what[:-1]}.{k}'")
     if "kind" in dm and not isinstance(dm["kind"], str):
         raise InputError(f"{what[:-1]}.kind' must be a model name, got {str(dm['kind'])[:60]}")

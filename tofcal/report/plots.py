@@ -534,7 +534,9 @@ def depth_edges_overlay(results: dict[str, Any], root: Path, stem: str, *, captu
     if not len(uu):
         raise Skip(f"view {stem}: no depth edges found")
     dm = DepthModel.from_dict(results.get("depth_model") or {})
-    z = dm.apply(depth[vv, uu])
+    from ..depth_model import normalized_pixel
+
+    z = dm.apply(depth[vv, uu], pix_n=normalized_pixel(np.column_stack([uu, vv]), tof_cam.image_size))
     P_tof = points_from_depth(np.column_stack([uu, vv]).astype(float), z, tof_cam,
                               depth_kind=results.get("depth_kind", "z"))
     ext = results["extrinsics"]["tof_to_rgb"]

@@ -332,7 +332,7 @@ def depth_summary(results: dict[str, Any], camera: str | None = None) -> dict[st
     std = dm.get("std", {}) or {}
     params = []
     names = [n for n in ("scale", "offset_mm") if n in dm]
-    names += [n for n, v in dm.items() if n not in names and n not in ("kind", "std", "valid_range_mm", "estimated")
+    names += [n for n, v in dm.items() if n not in names and n not in ("kind", "std", "valid_range_mm", "estimated", "period_mm")
               and isinstance(v, (int, float)) and not isinstance(v, bool)]
     for n in names:
         params.append({"name": n, "value": float(dm[n]), "se": _f(std.get(n)),

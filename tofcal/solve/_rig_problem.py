@@ -203,7 +203,9 @@ class Reproj:
 @dataclass
 class DepthObs:
     """Depth samples of one ToF camera: pixels pix (M, 2), measured depth meas (M,) mm of
-    the kind ``depth_kind`` ("z" | "radial"), view index vi (M,), the correction model."""
+    the kind ``depth_kind`` ("z" | "radial"), view index vi (M,), the correction model and
+    the pixels scaled to the image, pix_n (M, 2) (tofcal.depth_model.normalized_pixel: the
+    pixel-position models' input)."""
 
     pix: np.ndarray
     meas: np.ndarray
@@ -211,11 +213,16 @@ class DepthObs:
     depth_kind: str
     model: DepthCorrection
     w: np.ndarray | None = None  # (M,) per-sample weights (a confidence map), None = 1
+    pix_n: np.ndarray | None = None
     _rays: dict = field(default_factory=dict, repr=False, compare=False)
 
     def keep(self, mask: np.ndarray) -> "DepthObs":
         return DepthObs(self.pix[mask], self.meas[mask], self.vi[mask], self.depth_kind, self.model,
-                        None if self.w is None else self.w[mask])
+                        None if self.w is None else self.w[mask], None if self.pix_n is None else self.pix_n[mask])
+
+    def corrected(self, params: np.ndarray) -> np.ndarray:
+        """(M,) corrected depth, mm, of every sample."""
+        return self.model.apply(params, self.meas, pix_n=self.pix_n)
 
     def undistorted(self, intr: np.ndarray, idx: np.ndarray, lens_model: str) -> np.ndarray:
         """Undistorted normalized coordinates (len(idx), 2) of the samples ``idx`` with the
@@ -399,7 +406,8 @@ def _depth_rows(st: State, data: Data, lay: Layout, ci: int, idx: np.ndarray, wv
     q = np.einsum("mi,mi->m", n, b)
     z = s / q
     L = np.linalg.norm(ray, axis=1) if o.depth_kind == "radial" else np.ones(len(z))
-    pred, dm_dp, dm_dt = o.model.jacobian_measured_from_true(st.dm[ci], z * L)
+    pred, dm_dp, dm_dt = o.model.jacobian_measured_from_true(
+        st.dm[ci], z * L, pix_n=None if o.pix_n is None else o.pix_n[idx])
     wd = wv[vi] if o.w is None else wv[vi] * o.w[idx]
     r = wd * (pred - o.meas[idx])
     rows = row0 + idx

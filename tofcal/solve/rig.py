@@ -30,7 +30,7 @@ from ..camera import LENS_MODELS, CameraModel
 from ..errors import InputError, SolveError
 from ..geometry import R_from_rvec, rotation_angle_deg, rvec_from_R
 from . import _rig_problem as P
-from ..depth_model import DepthCorrection, get_model
+from ..depth_model import DepthCorrection, get_model, normalized_pixel
 from .depth_samples import DEFAULT_SAMPLES, DepthSamples, extract_depth_samples
 
 INTR_NAMES = ("fx", "fy", "cx", "cy")
@@ -157,8 +157,10 @@ class DepthFit:
     estimated: bool
     valid_range_mm: tuple[float, float] | None
 
-    def correct(self, measured_mm: np.ndarray) -> np.ndarray:
-        return self.model.apply(self.params, np.asarray(measured_mm, float))
+    def correct(self, measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None) -> np.ndarray:
+        """Corrected depth, mm; ``pix_n`` (tofcal.depth_model.normalized_pixel) for the
+        pixel-position models."""
+        return self.model.apply(self.params, np.asarray(measured_mm, float), pix_n=pix_n)
 
 
 @dataclass
@@ -705,7 +707,8 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
                              "depth unit and the board spec)")
         weighted = any(samples[c.name][k].confidence is not None for k in samples[c.name])
         depth_obs.append(P.DepthObs(np.concatenate(pix), np.concatenate(meas), np.concatenate(vi),
-                                    c.depth_kind, models[c.name], np.concatenate(wts) if weighted else None))
+                                    c.depth_kind, models[c.name], np.concatenate(wts) if weighted else None,
+                                    normalized_pixel(np.concatenate(pix), c.image_size)))
         if weighted:
             low = sum(s.counts.get("low_confidence", 0) for s in samples[c.name].values())
             warnings.append(f"{by_name[c.name].tag}: depth samples weighted by their confidence maps "
@@ -850,7 +853,7 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
             val = o.uv
         else:
             res = -(r[a:a + n] / pw_final[key])
-            val = o.model.apply(st.dm[ci], o.meas) if len(o.meas) else np.zeros(0)
+            val = o.corrected(st.dm[ci]) if len(o.meas) else np.zeros(0)
         for i, vname in enumerate(view_names):
             sel = o.vi == i
             if np.any(sel):
@@ -865,7 +868,7 @@ def calibrate_rig(views: Sequence[RigView], board: Board, cameras: Sequence[RigC
         o = data.depth[ci]
         valid_range = None
         if o is not None and len(o.meas):
-            corrected = o.model.apply(st.dm[ci], o.meas)
+            corrected = o.corrected(st.dm[ci])
             valid_range = (float(np.min(corrected)), float(np.max(corrected)))
             if valid_range[1] - valid_range[0] < 300.0:
                 warnings.append((f"{by_name[cam].tag}: " if len(models) > 1 else "")

@@ -151,9 +151,10 @@ class StereoResult:
         return Rig(self.rgb, self.tof, self.R_rgb_tof, self.t_rgb_tof_mm,
                    DepthModel(kind=self.depth_model.name, params=self.depth_params), self.depth_kind)
 
-    def correct_depth(self, measured_mm: np.ndarray) -> np.ndarray:
-        """Corrected depth (mm) from reported depth (mm) with the estimated model."""
-        return self.depth_model.apply(self.depth_params, np.asarray(measured_mm, float))
+    def correct_depth(self, measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None) -> np.ndarray:
+        """Corrected depth (mm) from reported depth (mm) with the estimated model; ``pix_n``
+        (tofcal.depth_model.normalized_pixel) for the pixel-position models."""
+        return self.depth_model.apply(self.depth_params, np.asarray(measured_mm, float), pix_n=pix_n)
 
 
 # --- initialization --------------------------------------------------------------------------
