@@ -23,7 +23,7 @@ class IdealRig:
     tof: CameraModel
     R_rgb_tof: np.ndarray
     t_rgb_tof_mm: np.ndarray
-    depth_params: np.ndarray  # scale_offset: true = scale * measured + offset
+    depth_params: np.ndarray  # scale_offset: true = scale * measured + offset (or depth_model's)
     depth_kind: str
     poses: list[tuple[np.ndarray, np.ndarray]]
 
@@ -40,8 +40,8 @@ def default_rig(*, tof_size=(320, 240), depth_kind="z") -> tuple[CameraModel, Ca
 
 def make_ideal(board: Board, *, n_views=20, seed=0, tof_size=(320, 240), sigma_rgb=0.02,
                sigma_tof=0.12, sigma_depth=3.0, depth_params=(1.008, 12.0), depth_kind="z",
-               z_range=(550.0, 1100.0), background_mm=3000.0, with_ir=True, with_depth=True
-               ) -> tuple[list[StereoView], IdealRig]:
+               z_range=(550.0, 1100.0), background_mm=3000.0, with_ir=True, with_depth=True,
+               depth_model: str = "scale_offset") -> tuple[list[StereoView], IdealRig]:
     rng = np.random.default_rng(seed)
     rgb, tof, R_e, t_e = default_rig(tof_size=tof_size, depth_kind=depth_kind)
     obj = board.object_points()
@@ -75,7 +75,7 @@ def make_ideal(board: Board, *, n_views=20, seed=0, tof_size=(320, 240), sigma_r
             v.tof_ids, v.tof_px = ids, uv_t + rng.normal(0, sigma_tof, uv_t.shape)
         if with_depth:
             v.depth_mm = render_depth(board, tof, R_e.T @ R_v, R_e.T @ (t_v - t_e), dp, depth_kind,
-                                      sigma_depth, rng, background_mm)
+                                      sigma_depth, rng, background_mm, model=depth_model)
         views.append(v)
         poses.append((R_v, t_v))
     rig = IdealRig(rgb, tof, R_e, t_e, dp, depth_kind, poses)
@@ -90,8 +90,11 @@ def _inside(uv: np.ndarray, cam: CameraModel, margin: float) -> bool:
 
 
 def render_depth(board: Board, tof: CameraModel, R_tof_board, t_tof_board, depth_params, depth_kind,
-                 sigma_mm, rng, background_mm) -> np.ndarray:
-    """(h, w) reported depth: board plane where the pixel centre sees the plate, else a wall."""
+                 sigma_mm, rng, background_mm, *, model: str = "scale_offset") -> np.ndarray:
+    """(h, w) reported depth: board plane where the pixel centre sees the plate, else a wall;
+    the sensor error of the depth model ``model`` (tofcal.depth_model) with ``depth_params``."""
+    from tofcal.depth_model import normalized_pixel
+
     w, h = tof.image_size
     pix = pixel_grid(w, h)
     xy, _ = K.unproject(pix, np.array([tof.fx, tof.fy, tof.cx, tof.cy, *tof.dist]), jac=False)
@@ -106,8 +109,9 @@ def render_depth(board: Board, tof: CameraModel, R_tof_board, t_tof_board, depth
     z = np.where(on, z, background_mm)
     L = np.linalg.norm(ray, axis=1) if depth_kind == "radial" else 1.0
     true = z * L
-    model = get_model("scale_offset")
-    meas = model.measured_from_true(np.asarray(depth_params, float), true) + rng.normal(0, sigma_mm, len(true))
+    m = get_model(model)
+    meas = (m.measured_from_true(np.asarray(depth_params, float), true, pix_n=normalized_pixel(pix, (w, h)))
+            + rng.normal(0, sigma_mm, len(true)))
     return meas.reshape(h, w)
 
 

@@ -15,7 +15,8 @@ from tofcal.solve.depth_samples import board_region_mask, extract_depth_samples
 
 PARAMS = {"scale_offset": [1.006, -8.0], "offset": [4.5], "scale_offset_quadratic": [0.995, 6.0, 2.5],
           "scale_offset_wiggle": [1.003, -5.0, 4.0, -2.5],
-          "scale_offset_pixel": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0]}
+          "scale_offset_pixel": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0],
+          "scale_pixel_offset": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0]}
 
 
 def _pix_n(n: int) -> np.ndarray:

@@ -679,12 +679,45 @@ def _dispatch(once, capture_set, board, opt, progress: bool, on_note) -> JobResu
     return job
 
 
+def _heldout_per_view(v: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """{view: {measure: error}} of a ``validation`` block: each transfer direction's rms (px)
+    and each ToF's depth median |error| (mm, board posed from another camera)."""
+    out: dict[str, dict[str, float]] = {}
+    for r in v.get("transfer_views") or []:
+        if r.get("rms_px") is not None and r["rms_px"] > 0:
+            out.setdefault(r["view"], {})[f"{r['src']}->{r['dst']}"] = float(r["rms_px"])
+    for r in v.get("depth_views") or []:
+        if r["src"] != r["tof"] and r.get("median_abs_mm") is not None and r["median_abs_mm"] > 0:
+            out.setdefault(r["view"], {})[f"depth {r['tof']} from {r['src']}"] = float(r["median_abs_mm"])
+    return out
+
+
+def _paired_log_diff(a: dict[str, dict[str, float]], b: dict[str, dict[str, float]]) -> tuple[float, float, int]:
+    """(mean, standard error, n views) over the held-out views of both of the per-view
+    difference mean_m log(a[v][m]) - log(b[v][m]) (the measures both have): how much larger,
+    as a log ratio, model a's held-out errors are than b's on the same views."""
+    d = []
+    for view in sorted(set(a) & set(b)):
+        ms = sorted(set(a[view]) & set(b[view]))
+        if ms:
+            d.append(float(np.mean([np.log(a[view][m]) - np.log(b[view][m]) for m in ms])))
+    if not d:
+        return float("nan"), float("nan"), 0
+    se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("inf")
+    return float(np.mean(d)), se, len(d)
+
+
 def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, note) -> JobResult:
     """``--depth-model auto``: every registered depth model, each cross-validated (``--folds
-    K``, default 4; or ``--holdout K``), the one with the smallest held-out depth error (median
-    |corrected - board plane| along the ToF rays, board posed from the other camera) kept;
-    the comparison goes into ``results["depth_model_selection"]``. Chosen by held-out error,
-    not by training fit (a model with more terms always fits its own views better)."""
+    K``, default 4; or ``--holdout K``), compared on the held-out views by their errors there:
+    per view, the mean log of its transfer rms (px, each direction) and its depth median
+    |error| (mm, board posed from the other camera), so px and mm weigh as relative changes.
+    The best model is the one with the smallest mean; the one kept is the simplest (fewest
+    parameters) whose paired difference to the best (mean over the views) is within one
+    standard error. The comparison goes into ``results["depth_model_selection"]``. Chosen by
+    held-out error, not by training fit (a model with more terms always fits its own views
+    better; and a joint solve can bend the intrinsics to hide a depth error from the depth
+    residuals, which the transfer errors then show)."""
     from .depth_model import REGISTRY
 
     if not opt.use_depth:
@@ -692,7 +725,7 @@ def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, not
     base = replace(opt, folds=opt.folds or (0 if opt.holdout else 4))
     scores: dict[str, dict[str, Any]] = {}
     jobs: dict[str, JobResult] = {}
-    best = None
+    per_view: dict[str, dict[str, dict[str, float]]] = {}
     for name in REGISTRY:
         note(f"--depth-model auto: cross-validating {name}")
         try:
@@ -708,30 +741,41 @@ def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, not
             raise SolveError("--depth-model auto: no held-out depth error to choose by (no depth maps on the "
                              "held-out views?)")
         score = float(np.median([s["median_abs_mm"] for s in dep]))
-        per_view = [r["median_abs_mm"] for r in v.get("depth_views") or [] if r["src"] != r["tof"]]
-        se = float(np.std(per_view) / np.sqrt(len(per_view))) if len(per_view) > 1 else 0.0
+        pv = [r["median_abs_mm"] for r in v.get("depth_views") or [] if r["src"] != r["tof"]]
+        se = float(np.std(pv) / np.sqrt(len(pv))) if len(pv) > 1 else 0.0
+        per_view[name] = _heldout_per_view(v)
         scores[name] = {"heldout_depth_median_abs_mm": score, "heldout_depth_se_mm": se,
                         "heldout_depth_bias_mm": dep[0]["bias_mm"], "heldout_transfer_px": tr,
                         "n_params": REGISTRY[name].n_params, "method": v.get("method")}
         note(f"--depth-model auto: {name}: held-out depth median |error| {score:.2f} mm, transfer "
              + ", ".join(f"{k} {x:.3f} px" for k, x in tr.items()))
         jobs[name] = job
-        if best is None or score < best[0]:
-            best = (score, name, job)
-    if best is None:
+    if not jobs:
         raise SolveError("--depth-model auto: no depth model could be solved: "
                          + "; ".join(f"{k}: {v.get('error')}" for k, v in scores.items()))
-    # the simplest model within one standard error of the best (a more flexible model wins
-    # ties by noise alone)
-    lim = best[0] + scores[best[1]]["heldout_depth_se_mm"]
-    name = min((k for k in jobs if scores[k]["heldout_depth_median_abs_mm"] <= lim),
-               key=lambda k: (scores[k]["n_params"], scores[k]["heldout_depth_median_abs_mm"]))
+    for k in jobs:  # the geometric mean of the held-out errors over views and measures
+        logs = [np.log(x) for m in per_view[k].values() for x in m.values()]
+        scores[k]["heldout_log_error"] = float(np.mean(logs)) if logs else float("nan")
+    best = min(jobs, key=lambda k: (np.nan_to_num(scores[k]["heldout_log_error"], nan=np.inf),
+                                    scores[k]["heldout_depth_median_abs_mm"]))
+    for k in jobs:
+        diff, se, n = _paired_log_diff(per_view[k], per_view[best])
+        scores[k].update({"vs_best_log_ratio": diff, "vs_best_se": se, "vs_best_views": n})
+    ok = [k for k in jobs if k == best or (np.isfinite(scores[k]["vs_best_log_ratio"])
+                                          and scores[k]["vs_best_log_ratio"] <= scores[k]["vs_best_se"])]
+    name = min(ok, key=lambda k: (scores[k]["n_params"], scores[k]["vs_best_log_ratio"]))
     job = jobs[name]
-    note(f"--depth-model auto: chose {name} (the simplest within one standard error, {lim - best[0]:.2f} mm, "
-         f"of the smallest held-out depth error, {best[1]}'s {best[0]:.2f} mm)")
-    job.results["depth_model_selection"] = {"chosen": name, "by": "held-out depth median |error| (mm): the "
-                                            "simplest model within one standard error of the best",
-                                            "models": scores}
+    gap = scores[name]["vs_best_log_ratio"]
+    note(f"--depth-model auto: chose {name} (the simplest whose held-out errors are within one standard error "
+         f"of the best, {best}'s: {100 * (np.exp(gap) - 1):+.1f} % +- {100 * scores[name]['vs_best_se']:.1f} % "
+         f"over {scores[name]['vs_best_views']} views)" if name != best else
+         f"--depth-model auto: chose {name} (the smallest held-out errors; no simpler model within one standard "
+         f"error)")
+    job.results["depth_model_selection"] = {
+        "chosen": name, "best": best,
+        "by": "held-out errors per view (mean log of the transfer rms in each direction and of the depth median "
+              "|error| from the other camera's pose): the simplest model whose paired difference to the best is "
+              "within one standard error", "models": scores}
     if isinstance(job.results.get("provenance"), dict):
         job.results["provenance"]["options"]["depth_model"] = f"auto -> {name}"
     return job

@@ -193,6 +193,29 @@ class ScaleOffsetPixel(DepthCorrection):
         return (t - params[1] - self._terms(pix_n, t.shape) @ np.asarray(params[2:7], float)) / params[0]
 
 
+class ScalePixelOffset(ScaleOffsetPixel):
+    """``true = m * (scale + (c_x x + c_y y + c_xx x^2 + c_xy x y + c_yy y^2) / 1000) + offset_mm``
+    with m the measured mm and (x, y) = ``pix_n``: the pixel-position error *proportional* to
+    the distance (mm per m), as a sensor that converts its phase to depth with per-pixel
+    factors of its own (a z-conversion table from another camera model) makes it."""
+
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        g = params[0] + self._terms(pix_n, m.shape) @ np.asarray(params[2:7], float) / 1000.0
+        return g * m + params[1]
+
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        T = self._terms(pix_n, m.shape)
+        g = params[0] + T @ np.asarray(params[2:7], float) / 1000.0
+        return np.column_stack([m, np.ones_like(m), T * (m / 1000.0)[:, None]]), g
+
+    def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
+        t = np.asarray(true_mm, float)
+        g = params[0] + self._terms(pix_n, t.shape) @ np.asarray(params[2:7], float) / 1000.0
+        return (t - params[1]) / g
+
+
 #: The wiggle's period (mm of measured distance): a four-bucket ToF sensor with a square-ish
 #: modulation aliases its 3rd and 5th harmonics into an error in 4 x the phase, a period of
 #: c / (8 f) in distance; f = 80 MHz (the Kinect v2's middle frequency): 468.4 mm.
@@ -241,6 +264,9 @@ REGISTRY: dict[str, DepthCorrection] = {
     "scale_offset_pixel": ScaleOffsetPixel(
         "scale_offset_pixel", ("scale", "offset_mm", "pixel_x_mm", "pixel_y_mm", "pixel_xx_mm", "pixel_xy_mm",
                                "pixel_yy_mm"), (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    "scale_pixel_offset": ScalePixelOffset(
+        "scale_pixel_offset", ("scale", "offset_mm", "pixel_x_mm_per_m", "pixel_y_mm_per_m", "pixel_xx_mm_per_m",
+                               "pixel_xy_mm_per_m", "pixel_yy_mm_per_m"), (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
 }
 
 
