@@ -201,7 +201,8 @@ def test_strict_exits_3_when_a_self_check_fires(synth_set, run_cli, tmp_path):
 
 def test_depth_model_auto_chooses_by_held_out_error(synth_set, run_cli, tmp_path):
     """Every registered model cross-validated; the choice and the held-out numbers behind it
-    are in the file (the simplest model within one standard error of the best)."""
+    are in the file (the simplest model whose held-out errors, paired over the views, are
+    within one standard error of the best's)."""
     from tofcal.depth_model import REGISTRY
 
     root, det = synth_set
@@ -213,12 +214,12 @@ def test_depth_model_auto_chooses_by_held_out_error(synth_set, run_cli, tmp_path
     sel = d["depth_model_selection"]
     assert set(sel["models"]) == set(REGISTRY) and d["depth_model"]["kind"] == sel["chosen"]
     m = sel["models"]
-    best = min(v["heldout_depth_median_abs_mm"] for v in m.values())
+    assert m[sel["best"]]["vs_best_log_ratio"] == 0.0
+    assert sel["best"] == min(m, key=lambda k: m[k]["heldout_log_error"])
     ch = m[sel["chosen"]]
-    assert ch["heldout_depth_median_abs_mm"] <= best + m[min(m, key=lambda k: m[k]["heldout_depth_median_abs_mm"])][
-        "heldout_depth_se_mm"] + 1e-9
-    assert all(v["n_params"] >= ch["n_params"] for v in m.values()
-               if v["heldout_depth_median_abs_mm"] <= ch["heldout_depth_median_abs_mm"])
+    g = sel["min_gain"]
+    assert ch["vs_best_log_ratio"] <= max(ch["vs_best_se"], g) + 1e-12
+    assert all(v["n_params"] >= ch["n_params"] for v in m.values() if v["vs_best_log_ratio"] <= max(v["vs_best_se"], g))
     # rendered noise 3 mm per pixel (synth): any of these models predicts held-out depth to
     # about its median |noise| 0.67 * 3 = 2 mm; a broken selection would show as more
     assert ch["heldout_depth_median_abs_mm"] < 3.0

@@ -707,6 +707,14 @@ def _paired_log_diff(a: dict[str, dict[str, float]], b: dict[str, dict[str, floa
     return float(np.mean(d)), se, len(d)
 
 
+#: ``--depth-model auto``: a model with more parameters is kept only when it lowers the held-out
+#: errors by more than this (log ratio, ~5 %) as well as by more than one standard error. The
+#: per-view differences share one calibration, so their standard error can be tiny while the
+#: gain is immaterial: on rendered sets with a scale-and-offset truth the extra terms moved
+#: the held-out errors by up to 2-5 % (measured, issue 16), noise of the flexibility alone.
+AUTO_MIN_GAIN = 0.05
+
+
 def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, note) -> JobResult:
     """``--depth-model auto``: every registered depth model, each cross-validated (``--folds
     K``, default 4; or ``--holdout K``), compared on the held-out views by their errors there:
@@ -714,7 +722,7 @@ def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, not
     |error| (mm, board posed from the other camera), so px and mm weigh as relative changes.
     The best model is the one with the smallest mean; the one kept is the simplest (fewest
     parameters) whose paired difference to the best (mean over the views) is within one
-    standard error. The comparison goes into ``results["depth_model_selection"]``. Chosen by
+    standard error or within :data:`AUTO_MIN_GAIN`. The comparison goes into ``results["depth_model_selection"]``. Chosen by
     held-out error, not by training fit (a model with more terms always fits its own views
     better; and a joint solve can bend the intrinsics to hide a depth error from the depth
     residuals, which the transfer errors then show)."""
@@ -761,21 +769,22 @@ def _auto_depth_model(once, cs: CaptureSet, brd: Board, opt, progress: bool, not
     for k in jobs:
         diff, se, n = _paired_log_diff(per_view[k], per_view[best])
         scores[k].update({"vs_best_log_ratio": diff, "vs_best_se": se, "vs_best_views": n})
-    ok = [k for k in jobs if k == best or (np.isfinite(scores[k]["vs_best_log_ratio"])
-                                          and scores[k]["vs_best_log_ratio"] <= scores[k]["vs_best_se"])]
+    ok = [k for k in jobs if k == best or (np.isfinite(scores[k]["vs_best_log_ratio"]) and scores[k]["vs_best_log_ratio"]
+                                          <= max(scores[k]["vs_best_se"], AUTO_MIN_GAIN))]
     name = min(ok, key=lambda k: (scores[k]["n_params"], scores[k]["vs_best_log_ratio"]))
     job = jobs[name]
     gap = scores[name]["vs_best_log_ratio"]
-    note(f"--depth-model auto: chose {name} (the simplest whose held-out errors are within one standard error "
-         f"of the best, {best}'s: {100 * (np.exp(gap) - 1):+.1f} % +- {100 * scores[name]['vs_best_se']:.1f} % "
-         f"over {scores[name]['vs_best_views']} views)" if name != best else
+    note(f"--depth-model auto: chose {name} (the simplest whose held-out errors are within one standard error or "
+         f"{100 * AUTO_MIN_GAIN:.0f} % of the best, {best}'s: {100 * (np.exp(gap) - 1):+.1f} % +- "
+         f"{100 * scores[name]['vs_best_se']:.1f} % over {scores[name]['vs_best_views']} views)" if name != best else
          f"--depth-model auto: chose {name} (the smallest held-out errors; no simpler model within one standard "
-         f"error)")
+         f"error or {100 * AUTO_MIN_GAIN:.0f} %)")
     job.results["depth_model_selection"] = {
         "chosen": name, "best": best,
         "by": "held-out errors per view (mean log of the transfer rms in each direction and of the depth median "
               "|error| from the other camera's pose): the simplest model whose paired difference to the best is "
-              "within one standard error", "models": scores}
+              f"within one standard error or {AUTO_MIN_GAIN} (log ratio)", "min_gain": AUTO_MIN_GAIN,
+        "models": scores}
     if isinstance(job.results.get("provenance"), dict):
         job.results["provenance"]["options"]["depth_model"] = f"auto -> {name}"
     return job

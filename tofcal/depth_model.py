@@ -43,6 +43,7 @@ class DepthCorrection:
     identity: tuple[float, ...]
 
     needs_pixel = False  # the correction depends on the pixel position (pix_n)
+    formula = ""  # the correction in one line (the report's depth table)
 
     @property
     def n_params(self) -> int:
@@ -112,6 +113,8 @@ class DepthCorrection:
 class ScaleOffset(DepthCorrection):
     """``true = scale * measured + offset_mm``."""
 
+    formula = "z = scale * z_measured + offset_mm"
+
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         s, o = params[0], params[1]
         return s * np.asarray(measured_mm, float) + o
@@ -127,6 +130,8 @@ class ScaleOffset(DepthCorrection):
 
 class Offset(DepthCorrection):
     """``true = measured + offset_mm`` (a sensor with a trusted scale)."""
+
+    formula = "z = z_measured + offset_mm"
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         return np.asarray(measured_mm, float) + params[0]
@@ -147,6 +152,7 @@ class ScaleOffsetQuadratic(DepthCorrection):
     """
 
     centre_mm = 1500.0
+    formula = "z = scale * m + offset_mm + quad_mm * ((m - 1500) / 1000)^2, m = z_measured"
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
@@ -173,6 +179,8 @@ class ScaleOffsetPixel(DepthCorrection):
     """
 
     needs_pixel = True
+    formula = ("z = scale * m + offset_mm + pixel_x_mm x + pixel_y_mm y + pixel_xx_mm x^2 + pixel_xy_mm x y + "
+               "pixel_yy_mm y^2, m = z_measured, (x, y) the pixel scaled to -1..1 over the image")
 
     def _terms(self, pix_n, shape) -> np.ndarray:
         p = self._pixel(pix_n, shape)
@@ -198,6 +206,9 @@ class ScalePixelOffset(ScaleOffsetPixel):
     with m the measured mm and (x, y) = ``pix_n``: the pixel-position error *proportional* to
     the distance (mm per m), as a sensor that converts its phase to depth with per-pixel
     factors of its own (a z-conversion table from another camera model) makes it."""
+
+    formula = ("z = m * (scale + (pixel_x x + pixel_y y + pixel_xx x^2 + pixel_xy x y + pixel_yy y^2) / 1000) + "
+               "offset_mm, m = z_measured, (x, y) the pixel scaled to -1..1, pixel_* in mm per m")
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
@@ -231,6 +242,8 @@ class ScaleOffsetWiggle(DepthCorrection):
     a calibration set cannot place)."""
 
     period_mm = WIGGLE_PERIOD_MM
+    formula = (f"z = scale * m + offset_mm + wiggle_sin_mm sin(2 pi m / P) + wiggle_cos_mm cos(2 pi m / P), "
+               f"m = z_measured, P = {WIGGLE_PERIOD_MM:.1f} mm")
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)

@@ -192,7 +192,7 @@ def _print_rig_summary(d: dict, *, json_out: bool) -> None:
         if not dm.get("estimated", True):
             out.print(f"{name} depth model: not estimated (no depth residuals): identity")
             continue
-        pn = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
+        pn = [k for k in dm if k in (dm.get("std") or {})]
         rng = dm.get("valid_range_mm")
         out.print(f"{name} depth model {dm['kind']}: " + ", ".join(f"{k} {dm[k]:.6g} +- {dm['std'][k]:.2g}" for k in pn)
                   + (f"; valid {rng[0]:.0f}-{rng[1]:.0f} mm" if rng else "")
@@ -323,7 +323,7 @@ def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
     t.add_row("t_rgb_tof (mm)", ", ".join(f"{x:.3f}" for x in ext["t_mm"]),
               ", ".join(f"{x:.3f}" for x in ext["std"]["t_mm"]))
     t.add_row("rotation (deg)", f"{summary['rotation_deg']:.4f}", f"{ext['std']['rotation_deg']:.4f}")
-    names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
+    names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated", "period_mm")]
     if dm.get("estimated", True):
         t.add_row(f"depth {dm['kind']}", ", ".join(f"{dm[k]:.6g}" for k in names),
                   ", ".join(f"{dm['std'][k]:.3g}" for k in names) if dm.get("std") else "")

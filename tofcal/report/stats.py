@@ -304,6 +304,14 @@ def depth_residual_arrays(results: dict[str, Any], camera: str | None = None
     return np.concatenate(d), np.concatenate(r), v
 
 
+def _depth_formula(kind: Any) -> str:
+    """The correction's formula (tofcal.depth_model: each model's ``formula``), for the report."""
+    from ..depth_model import REGISTRY
+
+    m = REGISTRY.get(kind) if isinstance(kind, str) else None
+    return m.formula if m is not None else "z = scale * z_measured + offset_mm"
+
+
 def depth_summary(results: dict[str, Any], camera: str | None = None) -> dict[str, Any] | None:
     """Depth model parameters with SEs and the depth-to-plane residual statistics.
 
@@ -336,8 +344,8 @@ def depth_summary(results: dict[str, Any], camera: str | None = None) -> dict[st
               and isinstance(v, (int, float)) and not isinstance(v, bool)]
     for n in names:
         params.append({"name": n, "value": float(dm[n]), "se": _f(std.get(n)),
-                       "unit": "mm" if n.endswith("_mm") else ""})
-    out: dict[str, Any] = {"kind": dm.get("kind"), "params": params,
+                       "unit": "mm" if n.endswith("_mm") else "mm/m" if n.endswith("_mm_per_m") else ""})
+    out: dict[str, Any] = {"kind": dm.get("kind"), "params": params, "formula": _depth_formula(dm.get("kind")),
                            "estimated": bool(dm.get("estimated", True)),
                            "valid_range_mm": dm.get("valid_range_mm"),
                            "depth_kind": depth_kind,

@@ -196,7 +196,7 @@ def depth_table(summary: dict[str, Any], camera: str | None = None) -> Table | N
     of = "" if camera is None else f" of {camera}"
     t = Table("depth" if camera is None else f"depth_{camera}",
               f"Depth model{of} ({d.get('kind') or '-'}, depth kind {d.get('depth_kind') or '-'})",
-              ["quantity", "value", "unit"], note="z = scale * z_measured + offset_mm")
+              ["quantity", "value", "unit"], note=d.get("formula") or "z = scale * z_measured + offset_mm")
     if not d.get("estimated", True):
         t.add(["depth model", "not estimated (calibrated without depth residuals): identity", ""], "dim")
     else:
