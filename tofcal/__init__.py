@@ -34,6 +34,7 @@ _EXPORTS = {
     "calibrate_stereo": "tofcal.solve.stereo", "calibrate_single": "tofcal.solve.single",
     # data types
     "Board": "tofcal.board", "CameraModel": "tofcal.camera", "Rig": "tofcal.rig", "DepthModel": "tofcal.depth_model",
+    "normalized_pixel": "tofcal.depth_model",
     "CaptureSet": "tofcal.capture", "CameraSpec": "tofcal.capture", "load_capture_set": "tofcal.capture",
     "detect_set": "tofcal.detect.stage", "DetectionSet": "tofcal.detect.stage",
     # what uses a calibration: ToF depth registered into a camera
