@@ -182,7 +182,8 @@ def depth_trend(pixels_px: np.ndarray, distance_mm: np.ndarray, residual_mm: np.
             "depth_vs_pixel",
             f"{camera} depth residual varies by {pix_range:.1f} mm across the image (x {coef[1]:+.1f}, y {coef[2]:+.1f}, "
             f"radial {coef[3]:+.1f} mm at the image edge; residual sigma {sigma:.1f} mm): the depth model is too simple "
-            f"for this sensor (a pixel-position term, or the ToF intrinsics/distortion)", camera,
+            f"for this sensor (a pixel-position term: --depth-model scale_pixel_offset / scale_offset_pixel, or auto; "
+            f"or the ToF intrinsics/distortion)", camera,
             {"range_mm": pix_range, "coef_x_mm": float(coef[1]), "coef_y_mm": float(coef[2]),
              "coef_r2_mm": float(coef[3]), "sigma_mm": sigma}))
     if dist_range > thresh and tstat[4] > 5:
@@ -190,7 +191,7 @@ def depth_trend(pixels_px: np.ndarray, distance_mm: np.ndarray, residual_mm: np.
             "depth_vs_distance",
             f"{camera} depth residual changes by {dist_range:.1f} mm over {d.min():.0f}-{d.max():.0f} mm "
             f"({coef[4]:+.1f} mm per m; residual sigma {sigma:.1f} mm): the depth model is too simple (a "
-            f"distance-dependent term)", camera,
+            f"distance-dependent term: --depth-model scale_offset_wiggle / scale_offset_quadratic, or auto)", camera,
             {"range_mm": dist_range, "slope_mm_per_m": float(coef[4]), "sigma_mm": sigma}))
     return out
 
