@@ -184,3 +184,14 @@ def test_extract_samples_rejects_wrong_shape_and_empty_region():
         extract_depth_samples(np.ones((10, 10)), board, TOF, R, t, depth_kind="z", view="0003")
     s = extract_depth_samples(np.full((120, 160), np.nan), board, TOF, R, t, depth_kind="z")
     assert s.n == 0 and s.plane is None
+
+
+def test_truth_comparison_spans_the_image_for_pixel_models():
+    """tofcal.report.truth: a pixel-position truth against a depth-only estimate is the
+    worst difference over the image (here the 10 mm y term at the top / bottom edge)."""
+    from tofcal.report.truth import depth_model_error_mm
+
+    true = {"kind": "scale_offset_pixel", "scale": 1.0, "offset_mm": 0.0, "pixel_y_mm": 10.0}
+    est = {"kind": "scale_offset", "scale": 1.0, "offset_mm": 0.0}
+    assert depth_model_error_mm(est, true) == pytest.approx(10.0)
+    assert depth_model_error_mm(true, true) == pytest.approx(0.0, abs=1e-9)

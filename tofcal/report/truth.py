@@ -40,11 +40,17 @@ def camera_errors(est: dict[str, Any], true: dict[str, Any], *,
 def depth_model_error_mm(est: dict[str, Any], true: dict[str, Any], *,
                          z_range_mm: tuple[float, float] = (500.0, 2500.0)) -> float:
     """Worst |corrected depth (estimated model) - corrected depth (true model)| over z_range,
-    for the measured depths a sensor reports in that range."""
+    for the measured depths a sensor reports in that range; over a 9 x 9 grid of pixel
+    positions spanning the image when either model depends on the pixel position."""
     te, tt = DepthModel.from_dict(est), DepthModel.from_dict(true)
     z_true = np.linspace(*z_range_mm, 201)
-    z_meas = tt.measured_from_true(z_true)
-    return float(np.max(np.abs(te.apply(z_meas) - z_true)))
+    pn = None
+    if te.needs_pixel or tt.needs_pixel:
+        g = np.linspace(-1.0, 1.0, 9)
+        pn = np.tile(np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2), (len(z_true), 1))
+        z_true = np.repeat(z_true, 81)
+    z_meas = tt.measured_from_true(z_true, pix_n=pn)
+    return float(np.max(np.abs(te.apply(z_meas, pix_n=pn) - z_true)))
 
 
 def compare_to_truth(calib: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
