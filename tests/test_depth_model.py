@@ -16,7 +16,8 @@ from tofcal.solve.depth_samples import board_region_mask, extract_depth_samples
 PARAMS = {"scale_offset": [1.006, -8.0], "offset": [4.5], "scale_offset_quadratic": [0.995, 6.0, 2.5],
           "scale_offset_wiggle": [1.003, -5.0, 4.0, -2.5],
           "scale_offset_pixel": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0],
-          "scale_pixel_offset": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0]}
+          "scale_pixel_offset": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0],
+          "scale_pixel_offset_wiggle": [1.004, -6.0, -5.0, 12.0, 3.0, -2.0, 4.0, 3.0, -2.0]}
 
 
 def _pix_n(n: int) -> np.ndarray:
@@ -38,6 +39,17 @@ def test_inverse_round_trips(name):
     # images: any shape with pix_n of that shape + (2,)
     img = true.reshape(5, 10)
     assert np.allclose(m.measured_from_true(p, img, pix_n=pn.reshape(5, 10, 2)), meas.reshape(5, 10))
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_results_dict_round_trips(name):
+    p = np.array(PARAMS[name])
+    dm = DepthModel(kind=name, params=p)
+    d = dm.to_dict()
+    assert d["kind"] == name and DepthModel.from_dict(d) == dm
+    if "wiggle" in name:
+        with pytest.raises(InputError, match="period_mm 300"):
+            DepthModel.from_dict({**d, "period_mm": 300.0})
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))

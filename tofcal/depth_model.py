@@ -261,10 +261,50 @@ class ScaleOffsetWiggle(DepthCorrection):
         return {**super().to_dict(params, std), "period_mm": float(self.period_mm)}
 
     def params_from_dict(self, d):
-        if "period_mm" in d and abs(float(d["period_mm"]) - self.period_mm) > 1e-6 * self.period_mm:
-            raise InputError(f"depth model {self.name}: period_mm {d['period_mm']} is not the {self.period_mm:.1f} "
-                             "mm tofcal's wiggle uses")
+        _check_period(self, d)
         return super().params_from_dict(d)
+
+
+def _check_period(model: DepthCorrection, d: dict) -> None:
+    """InputError when a results file's wiggle ``period_mm`` is not the one tofcal uses."""
+    p = getattr(model, "period_mm")
+    if "period_mm" in d and abs(float(d["period_mm"]) - p) > 1e-6 * p:
+        raise InputError(f"depth model {model.name}: period_mm {d['period_mm']} is not the {p:.1f} mm tofcal's "
+                         "wiggle uses")
+
+
+class ScalePixelOffsetWiggle(ScalePixelOffset):
+    """:class:`ScalePixelOffset` plus the wiggle of :class:`ScaleOffsetWiggle`:
+    ``true = m * (scale + pixel terms / 1000) + offset_mm + a sin(2 pi m / P) + b cos(2 pi m / P)``
+    (both a pixel-position and a distance error, 9 parameters)."""
+
+    period_mm = WIGGLE_PERIOD_MM
+    formula = ("z = m * (scale + (pixel_x x + ... + pixel_yy y^2) / 1000) + offset_mm + wiggle_sin_mm sin(2 pi m / P) "
+               f"+ wiggle_cos_mm cos(2 pi m / P), m = z_measured, (x, y) the pixel scaled to -1..1, P = "
+               f"{WIGGLE_PERIOD_MM:.1f} mm")
+
+    def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        ph = 2.0 * np.pi * m / self.period_mm
+        return super().apply(params, m, pix_n=pix_n) + params[7] * np.sin(ph) + params[8] * np.cos(ph)
+
+    def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
+        m = np.asarray(measured_mm, float)
+        dp, dm = super().d_apply(params, m, pix_n=pix_n)
+        ph = 2.0 * np.pi * m / self.period_mm
+        k = 2.0 * np.pi / self.period_mm
+        return (np.column_stack([dp, np.sin(ph), np.cos(ph)]),
+                dm + k * (params[7] * np.cos(ph) - params[8] * np.sin(ph)))
+
+    def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
+        return DepthCorrection.measured_from_true(self, params, true_mm, pix_n=pix_n, iterations=iterations)
+
+    def to_dict(self, params, std=None):
+        return {**DepthCorrection.to_dict(self, params, std), "period_mm": float(self.period_mm)}
+
+    def params_from_dict(self, d):
+        _check_period(self, d)
+        return DepthCorrection.params_from_dict(self, d)
 
 
 REGISTRY: dict[str, DepthCorrection] = {
@@ -280,6 +320,10 @@ REGISTRY: dict[str, DepthCorrection] = {
     "scale_pixel_offset": ScalePixelOffset(
         "scale_pixel_offset", ("scale", "offset_mm", "pixel_x_mm_per_m", "pixel_y_mm_per_m", "pixel_xx_mm_per_m",
                                "pixel_xy_mm_per_m", "pixel_yy_mm_per_m"), (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    "scale_pixel_offset_wiggle": ScalePixelOffsetWiggle(
+        "scale_pixel_offset_wiggle", ("scale", "offset_mm", "pixel_x_mm_per_m", "pixel_y_mm_per_m", "pixel_xx_mm_per_m",
+                                      "pixel_xy_mm_per_m", "pixel_yy_mm_per_m", "wiggle_sin_mm", "wiggle_cos_mm"),
+        (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
 }
 
 
