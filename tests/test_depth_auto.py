@@ -13,6 +13,7 @@ import pytest
 # the true pixel-position error (mm): about 35 mm from one image corner to the other, the
 # order of the Kinect v2's ~25 mm; the rendered depth noise is depth_noise_k / sqrt(A)
 PIXEL_TERMS = (-8.0, 14.0, 5.0, -4.0, 6.0)
+PIXEL_MODELS = ("scale_offset_pixel", "scale_pixel_offset", "scale_pixel_offset_wiggle")
 
 
 def _rendered(tmp_path_factory, kind: str, terms: tuple[float, ...]):
@@ -61,10 +62,9 @@ def test_auto_picks_the_pixel_model_only_when_the_sensor_has_it(kind, tmp_path_f
     sel = _check_selection(d)
     m = sel["models"]
     if kind == "scale_offset_pixel":
-        # a pixel-position model: the additive one rendered or the one proportional to the
-        # distance (over boards at 0.55-1.1 m the two differ by less than the noise; equal
-        # parameter counts, so the smaller held-out error decides between them)
-        assert sel["chosen"] in ("scale_offset_pixel", "scale_pixel_offset"), \
+        # a pixel-position model: the additive one rendered or one proportional to the
+        # distance (over boards at 0.55-1.1 m they differ by less than the noise)
+        assert sel["chosen"] in PIXEL_MODELS, \
             {k: v["vs_best_log_ratio"] for k, v in m.items()}
         # every depth-only model leaves the held-out errors clearly larger: more than 2 of
         # their paired standard errors (a chance miss at 2 SE: ~2 %, one-sided)
@@ -73,5 +73,5 @@ def test_auto_picks_the_pixel_model_only_when_the_sensor_has_it(kind, tmp_path_f
     else:
         # no pixel-position error rendered: the pixel models are not chosen (their extra
         # terms fit noise; held out they do not pay)
-        assert sel["chosen"] not in ("scale_offset_pixel", "scale_pixel_offset"), m
+        assert sel["chosen"] not in PIXEL_MODELS, m
         assert np.isfinite(m["scale_offset_pixel"]["vs_best_log_ratio"])

@@ -61,7 +61,8 @@ def _rig_cmd(cal: typer.Typer) -> None:
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
                                         help="scale_offset, offset, scale_offset_quadratic, scale_offset_wiggle, "
-                                             "scale_offset_pixel, scale_pixel_offset, or auto (each cross-validated, "
+                                             "scale_offset_pixel, scale_pixel_offset, scale_pixel_offset_wiggle, or auto "
+                                             "(each cross-validated, "
                                              "the simplest with the smallest held-out errors kept; docs/stereo.md)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
@@ -235,7 +236,8 @@ def _stereo_cmd(cal: typer.Typer) -> None:
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
                                         help="scale_offset, offset, scale_offset_quadratic, scale_offset_wiggle, "
-                                             "scale_offset_pixel, scale_pixel_offset, or auto (each cross-validated, "
+                                             "scale_offset_pixel, scale_pixel_offset, scale_pixel_offset_wiggle, or auto "
+                                             "(each cross-validated, "
                                              "the simplest with the smallest held-out errors kept; docs/stereo.md)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in both cameras."),
         pitch_match: bool = typer.Option(False, "--pitch-match",
