@@ -23,7 +23,8 @@ WIGGLE_TRUE = (1.004, -6.0, 4.0, -3.0)
 
 
 @pytest.mark.parametrize("kind", ["z", "radial"])
-@pytest.mark.parametrize("model_name", ["scale_offset_pixel", "scale_offset_wiggle"])
+@pytest.mark.parametrize("model_name", ["scale_offset_pixel", "scale_offset_wiggle", "scale_pixel_offset",
+                                        "scale_pixel_offset_wiggle"])
 def test_depth_rows_jacobian_with_pixel_terms(kind, model_name):
     """The solve's analytic Jacobian (depth block: d / d pixel-term parameters included)
     against central differences."""
@@ -39,7 +40,9 @@ def test_depth_rows_jacobian_with_pixel_terms(kind, model_name):
     X = np.c_[rng.uniform(0, 300, (M * V, 2)), np.zeros(M * V)]
     vi = np.repeat(np.arange(V), M)
     pix = rng.uniform(10, 310, (M * V, 2))
-    params = np.array(PIXEL_TRUE if model_name == "scale_offset_pixel" else WIGGLE_TRUE)
+    params = np.array({"scale_offset_pixel": PIXEL_TRUE, "scale_offset_wiggle": WIGGLE_TRUE,
+                       "scale_pixel_offset": PIXEL_TRUE, "scale_pixel_offset_wiggle": PIXEL_TRUE + WIGGLE_TRUE[2:]
+                       }[model_name])
     st, data, lay = two_camera_problem(
         np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05], np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
         Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]), params, R_v, t_v,
