@@ -3,7 +3,9 @@ kinect2-alberttjc): with ``--holdout 8``, against the default scale_offset. Meas
 (docs/stereo.md, "Depth models"): held-out median-view transfer rgb->tof 0.077 -> 0.060 px,
 tof->rgb 0.229 -> 0.175 px, held-out depth median |error| 1.85 -> 1.88 mm; the ToF principal
 point's move against the ToF-only calibration +18.7 px (57 standard errors) -> -0.8 px (2.5),
-the focal length's -3.25 % -> -2.41 %. The assertions keep a margin below what was measured."""
+the focal length's -3.25 % -> -2.41 %; with the wiggle too (scale_pixel_offset_wiggle, what
+``--depth-model auto`` keeps on this set) -1.51 % and the ToF noise 0.088 -> 0.042 px. The
+assertions keep a margin below what was measured."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ def kinect2_runs(tmp_path_factory):
     det = tmp / "det.json"
     assert main(["-q", "detect", str(root), "-o", str(det), "-j", "2"]) == 0
     out = {}
-    for model in ("scale_offset", "scale_pixel_offset"):
+    for model in ("scale_offset", "scale_pixel_offset", "scale_pixel_offset_wiggle"):
         calib = tmp / f"{model}.json"
         assert main(["-q", "calibrate", "stereo", str(root), "--detections", str(det), "-o", str(calib),
                      "--holdout", "8", "--depth-model", model]) == 0
@@ -69,3 +71,17 @@ def test_kinect2_pixel_depth_model_transfers_better_and_keeps_the_tof_principal_
     f_so, _ = _tof_move(so, "fx")
     f_px, _ = _tof_move(px, "fx")
     assert abs(f_px) < 0.85 * abs(f_so), (f_px, f_so)
+
+
+@pytest.mark.realdata
+def test_kinect2_pixel_and_wiggle_model_halves_the_focal_move_and_the_tof_noise(kinect2_runs):
+    so, pw = kinect2_runs["scale_offset"], kinect2_runs["scale_pixel_offset_wiggle"]
+    f_so, _ = _tof_move(so, "fx")
+    f_pw, _ = _tof_move(pw, "fx")
+    assert abs(f_pw) < 0.6 * abs(f_so), (f_pw, f_so)  # measured 0.46x
+    # the joint model fits the IR corners better: measured 0.042 vs 0.088 px (alone 0.021)
+    assert pw["cameras"]["tof"]["sigma_px"] < 0.7 * so["cameras"]["tof"]["sigma_px"]
+    tr_so, _ = _heldout(so)
+    tr_pw, _ = _heldout(pw)
+    for k in (("rgb", "tof"), ("tof", "rgb")):  # measured 0.83x, 0.81x
+        assert tr_pw[k] < 0.9 * tr_so[k], (k, tr_pw, tr_so)
