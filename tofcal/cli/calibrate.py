@@ -60,8 +60,10 @@ def _rig_cmd(cal: typer.Typer) -> None:
         depth_kind: Optional[str] = typer.Option(None, "--depth-kind", help="z or radial (default: rig.toml)."),
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
-                                        help="scale_offset, offset, scale_offset_quadratic, or auto (each "
-                                             "cross-validated, the smallest held-out depth error kept)."),
+                                        help="scale_offset, offset, scale_offset_quadratic, scale_offset_wiggle, "
+                                             "scale_offset_pixel, scale_pixel_offset, scale_pixel_offset_wiggle, or auto "
+                                             "(each cross-validated, "
+                                             "the simplest with the smallest held-out errors kept; docs/stereo.md)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in the OpenCV-model cameras."),
         detections: Optional[Path] = typer.Option(None, "--detections", help="detections.json from `tofcal detect`."),
         exclude: list[str] = typer.Option([], "--exclude", help="View stem to leave out (repeatable)."),
@@ -192,7 +194,7 @@ def _print_rig_summary(d: dict, *, json_out: bool) -> None:
         if not dm.get("estimated", True):
             out.print(f"{name} depth model: not estimated (no depth residuals): identity")
             continue
-        pn = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
+        pn = [k for k in dm if k in (dm.get("std") or {})]
         rng = dm.get("valid_range_mm")
         out.print(f"{name} depth model {dm['kind']}: " + ", ".join(f"{k} {dm[k]:.6g} +- {dm['std'][k]:.2g}" for k in pn)
                   + (f"; valid {rng[0]:.0f}-{rng[1]:.0f} mm" if rng else "")
@@ -233,8 +235,10 @@ def _stereo_cmd(cal: typer.Typer) -> None:
         depth_kind: Optional[str] = typer.Option(None, "--depth-kind", help="z or radial (default: rig.toml)."),
         depth_samples: int = typer.Option(500, "--depth-samples", min=10, help="Depth pixels per view."),
         depth_model: str = typer.Option("scale_offset", "--depth-model",
-                                        help="scale_offset, offset, scale_offset_quadratic, or auto (each "
-                                             "cross-validated, the smallest held-out depth error kept)."),
+                                        help="scale_offset, offset, scale_offset_quadratic, scale_offset_wiggle, "
+                                             "scale_offset_pixel, scale_pixel_offset, scale_pixel_offset_wiggle, or auto "
+                                             "(each cross-validated, "
+                                             "the simplest with the smallest held-out errors kept; docs/stereo.md)."),
         fix_k3: bool = typer.Option(False, "--fix-k3", help="Hold k3 at 0 in both cameras."),
         pitch_match: bool = typer.Option(False, "--pitch-match",
                                          help="Detect RGB corners on an image rescaled to the ToF pixel pitch."),
@@ -323,7 +327,7 @@ def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
     t.add_row("t_rgb_tof (mm)", ", ".join(f"{x:.3f}" for x in ext["t_mm"]),
               ", ".join(f"{x:.3f}" for x in ext["std"]["t_mm"]))
     t.add_row("rotation (deg)", f"{summary['rotation_deg']:.4f}", f"{ext['std']['rotation_deg']:.4f}")
-    names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated")]
+    names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated", "period_mm")]
     if dm.get("estimated", True):
         t.add_row(f"depth {dm['kind']}", ", ".join(f"{dm[k]:.6g}" for k in names),
                   ", ".join(f"{dm['std'][k]:.3g}" for k in names) if dm.get("std") else "")
