@@ -246,9 +246,11 @@ def refine_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     sp = (r.get("speed") or {}).get("dis") or {}
     t = (sp.get("time_s") or {}).get("mean")
     rows.append(_row("refine: time per 12 MP shot (main 4000x3000, ToF 640x480)", "14", t, "measured", None,
-                     fmt="{:.1f} s", note=(f"CPU {sp['cpu_s']['mean']:.1f} s; one shot" if t else why)))
+                     fmt="{:.1f} s", note=(f"CPU {sp['cpu_s']['mean']:.1f} s; mean over {sp.get('n_refined')} shot(s)"
+                                           if t else why)))
     ref = (sp.get("methods") or {}).get("refined") or {}
-    note = "one shot (aliased renders: 1x1 colour supersampling), flow on the 2000 px level" if ref else why
+    note = (f"{sp.get('n_refined')} of {sp.get('n_shots')} shots refined, worst shot (aliased renders: 1x1 colour "
+            "supersampling), flow on the 2000 px level") if ref else why
     rows.append(_row("refine (12 MP): principal point error", "14", (ref.get("pp_err_px") or {}).get("max"), "<= 0.3 px",
                      lambda x: x <= 0.3, fmt="{:.3f} px", note=note))
     rows.append(_row("refine (12 MP): rotation error", "14", (ref.get("rot_err_deg") or {}).get("max"), "<= 0.01 deg",

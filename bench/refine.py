@@ -178,7 +178,7 @@ def aggregate(rows: list[dict[str, Any]], fm: str = "dis") -> dict[str, Any]:
 
 def run_refine(plan: dict[str, Any]) -> dict[str, Any]:
     """The refine section: each plan entry {scale, seeds, n_views[, synth]} rendered (cached) and
-    evaluated with DIS and Farneback; ``speed``: one shot at ``scale`` timed (dis only)."""
+    evaluated with DIS and Farneback; ``speed``: ``n_views`` (default 1) shots at ``scale``, timed (dis only)."""
     out: dict[str, Any] = {"entries": []}
     for e in plan.get("sets", []):
         rows = []
@@ -189,7 +189,7 @@ def run_refine(plan: dict[str, Any]) -> dict[str, Any]:
                                "farneback": aggregate(rows, "farneback") if "farneback" in e.get("flow", ("dis", "farneback")) else None})
     sp = plan.get("speed")
     if sp:
-        folder, _ = ensure_set(_cfg(sp["scale"], sp.get("seed", 0), 1, sp.get("synth")))
+        folder, _ = ensure_set(_cfg(sp["scale"], sp.get("seed", 0), sp.get("n_views", 1), sp.get("synth")))
         rows = evaluate_set(folder, flow_methods=("dis",))
         out["speed"] = {"scale": sp["scale"], "synth": sp.get("synth"), "rows": rows, "dis": aggregate(rows, "dis")}
     return out

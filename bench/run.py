@@ -53,10 +53,10 @@ PLANS: dict[str, dict[str, Any]] = {
                   "scene": {"rig": "robot", "scale": 1.0, "seeds": [0, 1], "n_views": 3},
                   "speed": {"size": (640, 480), "repeats": 5}, "repeats": 3},
         # issue 14 (bench/refine.py): synth --scene --rig phone --ois at a fifth (main 800x600, ToF 128x96)
-        # and at half size (main 2000x1500, ToF 320x240); one 12 MP shot (less supersampling) for the time
+        # and at half size (main 2000x1500, ToF 320x240); three 12 MP shots (less supersampling): time and accuracy
         "refine": {"sets": [{"scale": 0.2, "seeds": [0, 1], "n_views": 3},
                             {"scale": 0.5, "seeds": [0], "n_views": 2, "flow": ["dis"]}],
-                   "speed": {"scale": 1.0, "synth": {"supersample": 1, "tof_supersample": 2}}},
+                   "speed": {"scale": 1.0, "n_views": 3, "synth": {"supersample": 1, "tof_supersample": 2}}},
         # issue 18 (bench/coded.py): coded boards in RGB and IR, against OpenCV's detector alone;
         # what partial views buy on the pair (20 views as the checkerboard rig, 6 of them partial in the
         # second set, which is also held to the checkerboard rig's accuracy goals, mean over 3 seeds as
