@@ -50,6 +50,7 @@ WINDOW_SHAPE = "auto"             # "disc", "block" (the 2x2-square block), "aut
 WEIGHT_POWER = 1.0               # window weights (1 - r^2/R^2)^p
 BLOCK_MARGIN_SIGMA = 2.5         # block windows stay this many fitted sigma from the next edges
 BLOCK_WEIGHT_POWER = 0.25        # block weights ((1 - a^2)(1 - b^2))^(p/2): nearly flat (docs/detection.md)
+SATURATED_MIN_FRACTION = 0.002   # IR with this share at the top code also gets the saturation-aware attempts
 
 
 # --- image preparation ------------------------------------------------------------------
@@ -156,18 +157,39 @@ def _find_classic(img8: np.ndarray, size: tuple[int, int], *, fast_check: bool =
     return c32.reshape(-1, 2).astype(float)
 
 
-def local_contrast(img8: np.ndarray, sigma_px: float) -> np.ndarray:
+def local_contrast(img8: np.ndarray, sigma_px: float, *, saturated: np.ndarray | None = None) -> np.ndarray:
     """Local contrast normalisation: (I - local mean) / local std, Gaussian windows of
     ``sigma_px``, back to uint8 around 128. Makes a small, dark or unevenly lit board as
     contrasty as the rest (a fallback for the grid search only; refinement uses the
-    original pixels)."""
+    original pixels).
+
+    saturated : optional (h, w) bool, the pixels clipped at the sensor's top code. They are
+    left out of the local mean and std (normalised convolution) and drawn white (z = +3):
+    next to a saturated wall the unclipped squares keep their own contrast instead of being
+    measured against the wall (issue 16, docs/detection.md)."""
     import cv2
 
+    if saturated is None or not saturated.any():
+        a = img8.astype(np.float32)
+        m = cv2.GaussianBlur(a, (0, 0), sigma_px)
+        d = a - m
+        sd = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma_px))
+        z = d / (sd + 0.05 * float(sd.mean()) + 1e-6)
+        return np.clip(z * 50.0 + 128.0, 0, 255).astype(np.uint8)
+    sat = np.asarray(saturated, bool)
+    ok = ~sat
+    if not ok.any():
+        return np.full(img8.shape, 255, np.uint8)
     a = img8.astype(np.float32)
-    m = cv2.GaussianBlur(a, (0, 0), sigma_px)
+    lo, hi = (float(v) for v in np.percentile(a[ok], [0.5, 99.5]))
+    a = np.clip((a - lo) * (255.0 / max(hi - lo, 1.0)), 0.0, 255.0)  # the unclipped range
+    wt = ok.astype(np.float32)
+    ws = cv2.GaussianBlur(wt, (0, 0), sigma_px) + 1e-6
+    m = cv2.GaussianBlur(a * wt, (0, 0), sigma_px) / ws
     d = a - m
-    sd = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma_px))
-    z = d / (sd + 0.05 * float(sd.mean()) + 1e-6)
+    sd = np.sqrt(cv2.GaussianBlur(d * d * wt, (0, 0), sigma_px) / ws)
+    z = d / (sd + 0.05 * float(sd[ok].mean()) + 1e-6)
+    z[sat] = 3.0
     return np.clip(z * 50.0 + 128.0, 0, 255).astype(np.uint8)
 
 
@@ -335,8 +357,21 @@ def _inside(pts: np.ndarray, shape: tuple[int, ...]) -> bool:
     return bool(np.all((p >= -0.5) & (p <= np.array([w - 0.5, h - 0.5]))))
 
 
+def saturated_attempts(w: int, saturated_fraction: float) -> list[tuple[str, str, float]]:
+    """The attempts added after all others for IR with a saturated hot spot (at least
+    SATURATED_MIN_FRACTION of the pixels at the top code): SB on the saturation-aware local
+    contrast normalisation (:func:`local_contrast` with the clipped pixels masked), at 3x and
+    2x for IR up to 400 px wide, else at 1x and 2x. Last, so a board found before is found
+    as before (measured in docs/robustness.md, "Hard real images")."""
+    if saturated_fraction < SATURATED_MIN_FRACTION:
+        return []
+    fs = (float(IR_UPSAMPLE), 2.0) if w <= 400 else (1.0, 2.0)
+    return [("sb", "lcnsat", f) for f in fs]
+
+
 def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
-              accuracy: bool = False, max_masks: int = 3) -> tuple[np.ndarray | None, str, float, str]:
+              accuracy: bool = False, max_masks: int = 3,
+              saturated: np.ndarray | None = None) -> tuple[np.ndarray | None, str, float, str]:
     """Search the grid with each attempt of :func:`grid_attempts` until one succeeds.
 
     A grid with a corner off the image or whose cells do not alternate black / white
@@ -345,6 +380,7 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
     (:func:`grid_continues`: a second, bigger board in view) is not the board either: it is
     painted out and the search goes on, at most ``max_masks`` times.
 
+    saturated : (h, w) bool, the clipped pixels of the original, for the "lcnsat" attempts.
     Returns (corners (N, 2) px in img8 coordinates, detector order; method; the scale;
     the preparation) or (None, "", 0, "") when nothing was found.
     """
@@ -355,7 +391,8 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
         rejected = None
         for kind, prep, f in attempts:
             if prep not in prepared:
-                prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], prep))
+                prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], "lcn" if prep == "lcnsat" else prep),
+                                                saturated=saturated if prep == "lcnsat" else None)
             small = _resample(prepared[prep], f)
             if kind == "sb":
                 c = _find_sb(small, size, accuracy=accuracy)
@@ -378,13 +415,131 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
     return None, "", 0.0, ""
 
 
+PARTIAL_MIN_POINTS = 9           # a partial grid needs at least this many corners (3x3)
+
+
+def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
+                      saturated: np.ndarray | None = None) -> tuple[np.ndarray | None, tuple[int, int], str, float, str]:
+    """The largest part of the board in view: ``cv2.findChessboardCornersSBWithMeta`` with
+    CALIB_CB_LARGER and a 3x3 minimum on each SB preparation of ``attempts`` (first of each
+    preparation and scale). Only the grids whose cells alternate and that lie in the image.
+
+    Returns (corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
+    scale, preparation) or (None, (0, 0), "", 0, "")."""
+    import cv2
+
+    prepared: dict[str, np.ndarray] = {"stretch": img8}
+    best = (None, (0, 0), "", 0.0, "")
+    seen = set()
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_LARGER
+    for kind, prep, f in attempts:
+        if kind != "sb" or (prep, f) in seen:
+            continue
+        seen.add((prep, f))
+        if prep not in prepared:
+            prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], "lcn" if prep == "lcnsat" else prep),
+                                            saturated=saturated if prep == "lcnsat" else None)
+        small = _resample(prepared[prep], f)
+        cv2.setRNGSeed(0x7f4a)
+        ok, c, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), flags)
+        if not ok or c is None or meta is None:
+            continue
+        gr, gc = int(meta.shape[0]), int(meta.shape[1])
+        if gr * gc != len(c) or len(c) < PARTIAL_MIN_POINTS or len(c) <= (0 if best[0] is None else len(best[0])):
+            continue
+        fx, fy = _scale_of(img8, small)
+        pts = original_from_resampled(c.reshape(-1, 2), fx, fy)
+        if not _inside(pts, img8.shape) or cell_alternation(img8, pts, gc, gr) < MIN_ALTERNATION:
+            continue
+        name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
+        best = (pts, (gc, gr), _method(name, f), f, prep)
+    return best
+
+
+def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, bool]:
+    """Where the board's pattern visibly ends around a (rows, cols, 2) grid: the square row
+    just outside the corners alternates (the board's own outer squares) and the row one
+    further out, inside the image, does not (the plain margin). Keys "c-", "c+", "r-", "r+"
+    (before the first / after the last column, before the first / after the last row)."""
+    import cv2
+
+    rows, cols = G.shape[:2]
+    k = np.arange(cols * rows)
+    grid = np.stack([k % cols, k // cols], axis=1).astype(np.float64)
+    H, _ = cv2.findHomography(grid, G.reshape(-1, 2).astype(np.float64))
+    out = {"c-": False, "c+": False, "r-": False, "r+": False}
+    if H is None:
+        return out
+    img = img8.astype(np.float32)
+    cidx = np.arange(-1, cols) + 0.5
+    ridx = np.arange(-1, rows) + 0.5
+    sides = {"r-": (cidx, -0.5, -1.5, True), "r+": (cidx, rows - 0.5, rows + 0.5, True),
+             "c-": (ridx, -0.5, -1.5, False), "c+": (ridx, cols - 0.5, cols + 0.5, False)}
+    for key, (along, at, beyond, is_row) in sides.items():
+        def alt(pos):
+            fixed = np.full_like(along, pos)
+            return _side_alternation(img, H, along, fixed) if is_row else _side_alternation(img, H, fixed, along)
+        a_b = alt(at)
+        if a_b is None or a_b < 5.0:
+            continue
+        a_o = alt(beyond)
+        out[key] = a_o is not None and a_o <= ratio * a_b
+    return out
+
+
+def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, int],
+                  board: Board) -> tuple[np.ndarray, np.ndarray, tuple[int, int], str] | tuple[None, str]:
+    """Which corners of the board a partial grid is, from where the pattern visibly ends.
+
+    points : (n, 2) px row-major over ``grid_size`` (cols, rows). Each way of laying the grid
+    on the board (as found, or transposed for a non-square board) is put in canonical order
+    (:func:`canonical_order`: the same rule as a whole board, so a corner gets the id it has
+    when the whole board is seen) and kept when it fits: along each board axis the grid is
+    either as long as the board, or shorter and the pattern's end is seen on exactly one
+    side (:func:`_grid_ends`), which fixes the offset. Exactly one fitting way is needed.
+    Returns (points (n, 2) in the order of ids, ids (n,), (grid cols, grid rows), order) or
+    (None, why not).
+    """
+    gc, gr = grid_size
+    G = np.asarray(points, float).reshape(gr, gc, 2)
+    lays = [G] if board.cols == board.rows else [G, G.transpose(1, 0, 2)]
+    fits = []
+    for A in lays:
+        ar, ac = A.shape[:2]
+        if ac > board.cols or ar > board.rows:
+            continue
+        P, order = canonical_order(A.reshape(-1, 2), ac, ar, transposes=board.cols == board.rows)
+        if board.cols == board.rows and order.startswith(("transpose", "rot90", "rot270")):
+            ac, ar = ar, ac
+        C = P.reshape(ar, ac, 2)
+        ends = _grid_ends(img8, C)
+        offs = []
+        for n, N, lo, hi in ((ac, board.cols, ends["c-"], ends["c+"]), (ar, board.rows, ends["r-"], ends["r+"])):
+            if n == N:
+                offs.append(0)
+            elif lo != hi:
+                offs.append(0 if lo else N - n)
+            else:
+                offs.append(None)
+        if None in offs:
+            continue
+        fits.append((C, offs, order))
+    if len(fits) != 1:
+        return None, ("the board's ends are not seen" if not fits else "the part could lie on the board in more than one way")
+    C, (kc, kr), order = fits[0]
+    ar, ac = C.shape[:2]
+    r, c = np.mgrid[0:ar, 0:ac]
+    ids = ((r + kr) * board.cols + (c + kc)).ravel()
+    return C.reshape(-1, 2), ids, (ac, ar), order
+
+
 def _method(name: str, f: float) -> str:
     return name if f == 1.0 else f"{name}@{f:.3g}x"
 
 
 # --- canonical order ----------------------------------------------------------------------
 
-def canonical_order(points: np.ndarray, cols: int, rows: int) -> tuple[np.ndarray, str]:
+def canonical_order(points: np.ndarray, cols: int, rows: int, *, transposes: bool = True) -> tuple[np.ndarray, str]:
     """Reorder a detected (cols x rows) grid into the canonical order.
 
     points : (rows*cols, 2) px, row-major as the detector returned them.
@@ -394,11 +549,13 @@ def canonical_order(points: np.ndarray, cols: int, rows: int) -> tuple[np.ndarra
     whose row direction (id k -> k+1) points most along image +x and column direction
     (k -> k+cols) most along image +y. So point 0 is the top-left-most corner of the grid
     as the image shows it, for rolls up to +-90 deg (square grids: +-45 deg).
+    ``transposes=False``: never the transposes (a part of a non-square board whose axes are
+    already assigned, :func:`place_partial`).
     Returns (points (N, 2), the transform applied: "identity", "rot180", ...).
     """
     G = np.asarray(points, float).reshape(rows, cols, 2)
     cands = {"identity": G, "rot180": G[::-1, ::-1], "flip_rows": G[::-1, :], "flip_cols": G[:, ::-1]}
-    if cols == rows:
+    if cols == rows and transposes:
         T = G.transpose(1, 0, 2)
         cands.update({"transpose": T, "transpose_rot180": T[::-1, ::-1],
                       "rot90": T[:, ::-1], "rot270": T[::-1, :]})
@@ -782,13 +939,13 @@ def _window_radius(spacing: np.ndarray, *, max_px: float | None = None) -> np.nd
 
 # --- quality ------------------------------------------------------------------------------
 
-def _sharpness(img8: np.ndarray, board: Board, corners_img8: np.ndarray) -> dict[str, float]:
+def _sharpness(img8: np.ndarray, pattern_size: tuple[int, int], corners_img8: np.ndarray) -> dict[str, float]:
     """cv2.estimateChessboardSharpness on the detection image, in original px."""
     import cv2
 
     try:
         ret, _ = cv2.estimateChessboardSharpness(
-            img8, board.pattern_size, corners_img8.astype(np.float32).reshape(-1, 1, 2))
+            img8, pattern_size, corners_img8.astype(np.float32).reshape(-1, 1, 2))
     except cv2.error:
         return {}
     if not np.all(np.isfinite(ret[:3])) or ret[0] >= 9999:  # OpenCV's "could not measure"
@@ -857,6 +1014,7 @@ def detect_checkerboard(
     refine: str = "saddle",
     enhance: str = "percentile",
     hint: bool = True,
+    partial: bool = False,
     image_path: str = "",
     image_sha256: str = "",
 ) -> Detection:
@@ -868,6 +1026,10 @@ def detect_checkerboard(
         RGB, about 1280 / max(w, h) for images above 2 MP unless ``fast_large`` is False).
     refine : ``"saddle"`` (default, :func:`refine_saddle` on the original pixels) or
         ``"none"`` (SB with CALIB_CB_ACCURACY / cornerSubPix output as is).
+    partial : when the whole board is not found, look for the largest part of it in view
+        (:func:`find_partial_grid`) and keep it when the board's visible ends say which
+        corners it is (:func:`place_partial`); the Detection then has those ids only and
+        ``quality["partial"]`` True.
     Returns a :class:`Detection` with ids 0..N-1 in canonical order (:func:`canonical_order`)
     and points in original-image px (docs/conventions.md). Never raises for bad image
     content: ``found=False`` and a one-line ``error`` naming ``image_path`` (or the view).
@@ -887,29 +1049,51 @@ def detect_checkerboard(
     h, w = grey.shape
     det.quality.update(stats)
     attempts = grid_attempts(w, h, camera, upsample, fast_large, half_first=(refine == "saddle"))
-    corners, method, scale, prep = find_grid(g8, board, attempts=attempts, accuracy=(refine == "none"))
+    sat = None
+    if camera == "ir" and upsample is None and grey.dtype.kind in "ui":
+        sat = grey >= np.iinfo(grey.dtype).max
+        attempts = attempts + saturated_attempts(w, float(sat.mean()))
+    corners, method, scale, prep = find_grid(g8, board, attempts=attempts, accuracy=(refine == "none"),
+                                             saturated=sat)
+    ids = np.arange(board.n_points)
+    gcols, grows = board.cols, board.rows
+    part_why = ""
+    if corners is None and partial:
+        pc, gsize, pmethod, pscale, pprep = find_partial_grid(g8, board, attempts=attempts, saturated=sat)
+        if pc is not None:
+            placed = place_partial(g8, pc, gsize, board)
+            if placed[0] is not None:
+                corners, ids, (gcols, grows), _ = placed
+                method, scale, prep = pmethod, pscale, pprep
+            else:
+                part_why = f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
     if corners is None:
-        msg = f"{source}: no {board.cols}x{board.rows} checkerboard found"
+        msg = f"{source}: no {board.cols}x{board.rows} checkerboard found{part_why}"
         if hint:
             extra = _spec_hint(g8, board, attempts)
             msg += f"; {extra}" if extra else " (board not in view, too small, or too blurred)"
         det.error = msg
         det.quality["time_s"] = time.perf_counter() - t0
         return det
-    corners, order = canonical_order(corners, board.cols, board.rows)
     flags: list[str] = []
-    quality: dict[str, Any] = {"method": method, "scale": scale, "prep": prep, "order": order}
+    if gcols * grows == board.n_points:
+        corners, order = canonical_order(corners, board.cols, board.rows)
+        quality: dict[str, Any] = {"method": method, "scale": scale, "prep": prep, "order": order}
+    else:  # a part of the board, already in the order of its ids (place_partial)
+        quality = {"method": method, "scale": scale, "prep": prep, "order": "partial", "partial": True,
+                   "grid": [int(gcols), int(grows)]}
+        flags.append(f"partial board: {len(ids)} of {board.n_points} corners in view")
     if refine == "saddle":
         found_at = corners
         # a detector corner is off by up to ~0.5 px at the scale it ran at: repair only
         # clear outliers, 4x that
-        corners, n_rep = repair_outliers(corners, board.cols, board.rows, min_px=2.0 / scale)
+        corners, n_rep = repair_outliers(corners, gcols, grows, min_px=2.0 / scale)
         if n_rep:
             quality["repaired"] = n_rep
-        sp = _spacing(corners, board.cols, board.rows)
+        sp = _spacing(corners, gcols, grows)
         rad = _window_radius(sp)
         if np.median(rad) >= 2.5:
-            u, v = _directions(corners, board.cols, board.rows)
+            u, v = _directions(corners, gcols, grows)
             with np.errstate(all="ignore"):  # diverging fits are caught by the ok mask
                 top = float(np.iinfo(grey.dtype).max) if grey.dtype.kind in "ui" else None
                 shape = WINDOW_SHAPE if WINDOW_SHAPE != "auto" else ("block" if camera == "ir" else "disc")
@@ -918,7 +1102,7 @@ def detect_checkerboard(
                     cap = np.full(len(corners), WINDOW_MAX_PX)
                     refined, ok, sigma = refine_saddle(
                         grey, corners, u, v, cap, invalid_value=top, spacing=sp,
-                        steps=_neighbour_steps(corners, board.cols, board.rows))
+                        steps=_neighbour_steps(corners, gcols, grows))
                 else:
                     refined, ok, sigma = refine_saddle(grey, corners, u, v, rad, invalid_value=top,
                                                        spacing=sp)
@@ -929,7 +1113,7 @@ def detect_checkerboard(
             floor = 0.75 / scale
             far = moved > max(floor, 5.0 * float(np.median(moved[ok])) if ok.any() else floor)
             # ... unless it agrees with its refined neighbours (then the detector's was off)
-            d_ref = _grid_residual(refined.reshape(board.rows, board.cols, 2), float(np.median(sp)))[0].ravel()
+            d_ref = _grid_residual(refined.reshape(grows, gcols, 2), float(np.median(sp)))[0].ravel()
             slid = ok & far & (d_ref > _off_grid_limit(d_ref, GRID_RESIDUAL_FRAC))
             if slid.any():
                 refined[slid] = found_at[slid]
@@ -948,17 +1132,17 @@ def detect_checkerboard(
     if scale >= 1.0:  # low-resolution IR: measured on the upsampled copy, in original px
         f8 = _resample(g8, scale)
         fx, fy = _scale_of(g8, f8)
-        sharp = _sharpness(f8, board, np.column_stack([(corners[:, 0] + 0.5) * fx - 0.5,
+        sharp = _sharpness(f8, (gcols, grows), np.column_stack([(corners[:, 0] + 0.5) * fx - 0.5,
                                                        (corners[:, 1] + 0.5) * fy - 0.5]))
         if "sharpness_px" in sharp:
             sharp["sharpness_px"] /= fx
     else:  # found on a downscaled copy: the edges are measured at full resolution (2 ms at
         # 12 MP); on the copy the resampling widens them (3.9 vs 2.6 px at 1280x960)
-        sharp = _sharpness(g8, board, corners)
+        sharp = _sharpness(g8, (gcols, grows), corners)
     quality.update(sharp)
     quality["time_s"] = time.perf_counter() - t0
     det.found = True
-    det.ids = np.arange(board.n_points)
+    det.ids = ids
     det.points_px = corners
     det.method = method
     det.quality.update(quality)
