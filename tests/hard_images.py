@@ -290,3 +290,38 @@ def load_set(root: Path, name: str, n: int, *, stride: int = 1):
 
     files = sorted((root / name / SETS[name][1]).iterdir(), key=lambda p: (len(p.stem), p.stem))
     return [(f.stem, read_image(f)) for f in files[::stride][:n]]
+
+
+def image_noise_dn(image: np.ndarray) -> float:
+    """Sensor noise (1 sigma, image units) of one image, Immerkaer's estimator with a median:
+    the image convolved with [[1, -2, 1], [-2, 4, -2], [1, -2, 1]] (the difference of two
+    Laplacians: zero on any locally linear signal; on white noise its output has std 6 sigma,
+    the root of the sum of the squared weights). Edges add to it, so this is an upper
+    estimate; only pixels away from the top code are used."""
+    import cv2
+
+    a = image.astype(np.float64)
+    k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
+    r = cv2.filter2D(a, -1, k, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    ok = cv2.erode((image < TOP).astype(np.uint8), np.ones((3, 3), np.uint8))[1:-1, 1:-1] > 0
+    v = np.abs(r[ok])
+    # for Gaussian noise r ~ N(0, 36 sigma^2): the median of |r| is 0.6745 * 6 sigma (the median
+    # instead of the mean keeps most of the edges out)
+    return float(np.median(v) / (0.6745 * 6.0)) if v.size else 0.0
+
+
+def noise_ratio(view: MadeView, sigma0_dn: float) -> float:
+    """How much noisier a made view's corners are than the original's, to first order (corner
+    noise is proportional to image noise over the square contrast, and to 1 / sqrt(pixels in
+    the window)): dark, sqrt(1 + (read^2 + 1/12) / (gain^2 sigma0^2)) (the read noise and the
+    quantisation step back in the original's units, against its own noise); a hot spot, at
+    most sqrt(2) (the gain scales signal and noise alike; the clipped pixels, at most half
+    of a window, get no weight in the saddle fit); a crop, sqrt(2) (windows cut by the image
+    edge, at most half for a corner kept). Combinations multiply."""
+    r = 1.0
+    for part, p in view.params.items():
+        if part == "dark":
+            r *= float(np.sqrt(1.0 + (p["read_noise_dn"] ** 2 + 1.0 / 12.0) / (p["gain"] ** 2 * max(sigma0_dn, 1e-9) ** 2)))
+        elif part in ("hot_inside", "hot_beside", "crop"):
+            r *= float(np.sqrt(2.0))
+    return r

@@ -421,8 +421,9 @@ PARTIAL_MIN_POINTS = 9           # a partial grid needs at least this many corne
 def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
                       saturated: np.ndarray | None = None) -> tuple[np.ndarray | None, tuple[int, int], str, float, str]:
     """The largest part of the board in view: ``cv2.findChessboardCornersSBWithMeta`` with
-    CALIB_CB_LARGER and a 3x3 minimum on each SB preparation of ``attempts`` (first of each
-    preparation and scale). Only the grids whose cells alternate and that lie in the image.
+    CALIB_CB_LARGER on each SB preparation and scale of ``attempts``, with the minimum sizes
+    (board cols x 3), (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3).
+    Only the grids whose cells alternate and that lie in the image.
 
     Returns (corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
     scale, preparation) or (None, (0, 0), "", 0, "")."""
@@ -432,6 +433,8 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
     best = (None, (0, 0), "", 0.0, "")
     seen = set()
     flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_LARGER
+    # minimum sizes: a whole side of the board by 3 (a board cut across one axis), then 3x3
+    mins = list(dict.fromkeys([(board.cols, 3), (3, board.rows), (3, 3)]))
     for kind, prep, f in attempts:
         if kind != "sb" or (prep, f) in seen:
             continue
@@ -440,19 +443,21 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
             prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], "lcn" if prep == "lcnsat" else prep),
                                             saturated=saturated if prep == "lcnsat" else None)
         small = _resample(prepared[prep], f)
-        cv2.setRNGSeed(0x7f4a)
-        ok, c, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), flags)
-        if not ok or c is None or meta is None:
-            continue
-        gr, gc = int(meta.shape[0]), int(meta.shape[1])
-        if gr * gc != len(c) or len(c) < PARTIAL_MIN_POINTS or len(c) <= (0 if best[0] is None else len(best[0])):
-            continue
-        fx, fy = _scale_of(img8, small)
-        pts = original_from_resampled(c.reshape(-1, 2), fx, fy)
-        if not _inside(pts, img8.shape) or cell_alternation(img8, pts, gc, gr) < MIN_ALTERNATION:
-            continue
-        name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
-        best = (pts, (gc, gr), _method(name, f), f, prep)
+        for size in mins:
+            cv2.setRNGSeed(0x7f4a)
+            ok, c, meta = cv2.findChessboardCornersSBWithMeta(small, size, flags)
+            if not ok or c is None or meta is None:
+                continue
+            gr, gc = int(meta.shape[0]), int(meta.shape[1])
+            if gr * gc != len(c) or len(c) < PARTIAL_MIN_POINTS or len(c) <= (0 if best[0] is None else len(best[0])):
+                continue
+            fx, fy = _scale_of(img8, small)
+            pts = original_from_resampled(c.reshape(-1, 2), fx, fy)
+            if not _inside(pts, img8.shape) or cell_alternation(img8, pts, gc, gr) < MIN_ALTERNATION:
+                continue
+            name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
+            best = (pts, (gc, gr), _method(name, f), f, prep)
+            break  # the largest minimum that finds a grid
     return best
 
 
