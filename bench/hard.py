@@ -57,6 +57,8 @@ def run_hard(data: Path, plan: dict[str, tuple[int, int]] | None = None,
                 bp, bname = H.careful_person(mv.image, board.pattern_size, partial="crop" in cond)
                 t_base = time.perf_counter() - t0
                 s_b = H.score(mv, bp)
+                print(f"hard: {name} {stem} {cond}: tofcal {int(s_t.found)} ({t_tofcal:.1f} s), "
+                      f"person {int(s_b.found)} ({t_base:.1f} s)", file=sys.stderr, flush=True)
                 rows.append({"set": name, "view": stem, "condition": cond, "params": mv.params,
                              "tofcal": {"found": s_t.found, "rms_px": s_t.rms_px, "method": d.method,
                                         "n": s_t.n_matched, "time_s": t_tofcal},

@@ -96,9 +96,24 @@ def render(results: dict[str, Any]) -> str:
         L += _coded(results["coded"])
     if results.get("refine"):
         L += _refine(results["refine"])
+    if results.get("hard"):
+        L += _hard(results["hard"])
     if results.get("realdata"):
         L += _realdata(results["realdata"])
     return "\n".join(L).rstrip() + "\n"
+
+
+def _hard(hd: dict[str, Any]) -> list[str]:
+    """Issue 16: hard IR views made from the real sets, tofcal against a careful person with OpenCV."""
+    from bench.hard import markdown
+
+    return ["## Hard real images (issue 16, bench/hard.py)", "",
+            "Views made from the real IR sets (tests/hard_images.py: a saturated hot spot on or beside the board, "
+            "a quarter to a half of the board cut off, the exposure / 8-32 with read noise, combinations); found = "
+            "every corner (a cut board: 90 % of those one spacing inside the image) within 1.5 px of the reference "
+            "(tofcal's corners in the untouched image) and none farther; tofcal's ids must be the reference's, the "
+            "person's are assigned by nearest corner. RMS against the reference.", "",
+            markdown(hd.get("table", [])), ""]
 
 
 def _refine(r: dict[str, Any]) -> list[str]:

@@ -8,7 +8,8 @@ synthetic rigs for tofcal, the OpenCV-only pipeline and mrcal on the same inputs
 efficiency against the Jacobian-predicted errors; detection rate, corner error and speed;
 wall time per stage; peak memory; the real image sets; the N-camera rigs against
 cv2.calibrateMultiview and mrcal (bench/rig.py); the coded boards and partial views of issue
-18 (bench/coded.py). bench/README.md explains each figure.
+18 (bench/coded.py); hard IR views made from the real sets against a careful person with OpenCV
+(issue 16, bench/hard.py). bench/README.md explains each figure.
 Synthetic sets are cached in bench/out/sets/ (re-runs skip the rendering); the detection
 stage is run and timed every time.
 """
@@ -43,6 +44,8 @@ PLANS: dict[str, dict[str, Any]] = {
                   "n_images": {"1280x960": 3, "12MP": 1}},
         "memory": {"with_detections": [10, 20, 40], "full_run": [40]},
         "realdata": ["bouguet-calib-example", "digua-tof-rgb", "poveryang-tof100", "primesense-rgbd-taodu"],
+        # issue 16 (bench/hard.py): hard IR views made from the real sets against a careful person with OpenCV
+        "hard": {"kinect2-alberttjc": (6, 7), "poveryang-tof100": (5, 3), "digua-tof-rgb": (3, 3)},
         # issue 12: the N-camera rigs of tofcal.synth_rigs. The phone at scale 0.25: main
         # 1000x750, ultra-wide (fisheye) 500x375, ToF 160x120 (the library scales every camera)
         "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0, 1, 2], "n_views": 20},
@@ -77,6 +80,7 @@ PLANS: dict[str, dict[str, Any]] = {
         "speed": {"sizes": {"1280x960": (1280, 960)}, "n_images": {"1280x960": 1}},
         "memory": {"with_detections": [4, 8], "full_run": []},
         "realdata": ["bouguet-calib-example"],
+        "hard": {"poveryang-tof100": (2, 6)},
         "rig": [{"rig": "robot", "scale": 1.0, "seeds": [0], "n_views": 8}],
         "depth": {"raw": {"seeds": [0], "n_views": 2, "tof_size": (160, 120), "rgb_size": (320, 240)},
                   "scene": {"rig": "robot", "scale": 0.5, "seeds": [0], "n_views": 1},
@@ -219,6 +223,14 @@ def run(mode: str, *, out_dir: Path, jobs: int | None, sections: set[str],
         with timed(sec_t, "coded"):
             results["coded"] = coded.run_coded(plan["coded"], work=work / "coded", jobs=jobs)
 
+    if "hard" in sections and plan.get("hard"):
+        from bench import hard
+        from bench.common import shared_data_dir
+
+        with timed(sec_t, "hard"):
+            log("hard real images (issue 16)")
+            results["hard"] = hard.run_hard(shared_data_dir(), {k: tuple(v) for k, v in plan["hard"].items()})
+
     if "realdata" in sections:
         with timed(sec_t, "realdata"):
             results["realdata"] = realdata.run_all(plan["realdata"], out_dir=work / "realdata", jobs=jobs)
@@ -301,7 +313,7 @@ def _dry_run(plan: dict[str, Any]) -> int:
 
 
 SECTIONS = ("accuracy", "efficiency", "detection", "timing", "memory", "realdata", "rig", "depth", "refine",
-            "coded")
+            "coded", "hard")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -419,18 +419,19 @@ PARTIAL_MIN_POINTS = 9           # a partial grid needs at least this many corne
 
 
 def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
-                      saturated: np.ndarray | None = None) -> tuple[np.ndarray | None, tuple[int, int], str, float, str]:
-    """The largest part of the board in view: ``cv2.findChessboardCornersSBWithMeta`` with
+                      saturated: np.ndarray | None = None) -> list[tuple[np.ndarray, tuple[int, int], str, float, str]]:
+    """Parts of the board in view, largest first: ``cv2.findChessboardCornersSBWithMeta`` with
     CALIB_CB_LARGER on each SB preparation and scale of ``attempts``, with the minimum sizes
-    (board cols x 3), (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3).
-    Only the grids whose cells alternate and that lie in the image.
+    (board cols x 3), (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3;
+    the first size that finds a grid ends the search on that preparation). Only grids whose
+    cells alternate and that lie in the image, each grid once.
 
-    Returns (corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
-    scale, preparation) or (None, (0, 0), "", 0, "")."""
+    Returns [(corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
+    scale, preparation)], the most corners first (ties: the order of the attempts)."""
     import cv2
 
     prepared: dict[str, np.ndarray] = {"stretch": img8}
-    best = (None, (0, 0), "", 0.0, "")
+    found: list[tuple[np.ndarray, tuple[int, int], str, float, str]] = []
     seen = set()
     flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_LARGER
     # minimum sizes: a whole side of the board by 3 (a board cut across one axis), then 3x3
@@ -449,16 +450,18 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
             if not ok or c is None or meta is None:
                 continue
             gr, gc = int(meta.shape[0]), int(meta.shape[1])
-            if gr * gc != len(c) or len(c) < PARTIAL_MIN_POINTS or len(c) <= (0 if best[0] is None else len(best[0])):
+            if gr * gc != len(c) or len(c) < PARTIAL_MIN_POINTS:
                 continue
             fx, fy = _scale_of(img8, small)
             pts = original_from_resampled(c.reshape(-1, 2), fx, fy)
             if not _inside(pts, img8.shape) or cell_alternation(img8, pts, gc, gr) < MIN_ALTERNATION:
                 continue
-            name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
-            best = (pts, (gc, gr), _method(name, f), f, prep)
-            break  # the largest minimum that finds a grid
-    return best
+            if not any(len(q) == len(pts) and np.abs(np.sort(q, 0) - np.sort(pts, 0)).max() < 1.0
+                       for q, *_ in found):
+                name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
+                found.append((pts, (gc, gr), _method(name, f), f, prep))
+            break
+    return sorted(found, key=lambda x: -len(x[0]))
 
 
 def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, bool]:
@@ -1064,14 +1067,13 @@ def detect_checkerboard(
     gcols, grows = board.cols, board.rows
     part_why = ""
     if corners is None and partial:
-        pc, gsize, pmethod, pscale, pprep = find_partial_grid(g8, board, attempts=attempts, saturated=sat)
-        if pc is not None:
+        for pc, gsize, pmethod, pscale, pprep in find_partial_grid(g8, board, attempts=attempts, saturated=sat):
             placed = place_partial(g8, pc, gsize, board)
             if placed[0] is not None:
                 corners, ids, (gcols, grows), _ = placed
                 method, scale, prep = pmethod, pscale, pprep
-            else:
-                part_why = f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
+                break
+            part_why = part_why or f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
     if corners is None:
         msg = f"{source}: no {board.cols}x{board.rows} checkerboard found{part_why}"
         if hint:
