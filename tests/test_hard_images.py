@@ -20,8 +20,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 import hard_images as H  # noqa: E402
 from conftest import real_set  # noqa: E402
 
-pytestmark = pytest.mark.realdata
-
 #: the views the test makes hard (stems), a few per set
 VIEWS = {"kinect2-alberttjc": ["0000", "0073"], "poveryang-tof100": ["3", "12"], "digua-tof-rgb": ["0001"]}
 
@@ -61,6 +59,7 @@ def results():
     return out
 
 
+@pytest.mark.realdata
 @pytest.mark.parametrize("cond", H.CONDITIONS)
 def test_tofcal_finds_at_least_what_a_careful_person_finds(results, cond):
     rs = [r for r in results if r["cond"] == cond]
@@ -71,6 +70,7 @@ def test_tofcal_finds_at_least_what_a_careful_person_finds(results, cond):
     assert RECOVERED.get(cond, set()) <= t - p, (cond, sorted(t - p))
 
 
+@pytest.mark.realdata
 @pytest.mark.parametrize("cond", H.CONDITIONS)
 def test_corner_error_within_the_reference_noise(results, cond):
     """Each found view's corners against the reference (the original's corners, shifted by a
@@ -89,6 +89,7 @@ def test_corner_error_within_the_reference_noise(results, cond):
     assert not bad, f"{cond}: " + "; ".join(bad)
 
 
+@pytest.mark.realdata
 def test_partial_views_have_the_reference_ids(results):
     """A cut board tofcal keeps is placed on the board: its ids are the reference's (score
     checks every id), and it says it is partial."""
@@ -99,6 +100,7 @@ def test_partial_views_have_the_reference_ids(results):
         assert r["det"].n_points < len(r["view"].ref_ids) + 1
 
 
+@pytest.mark.realdata
 def test_capture_check_warnings_agree_with_detection(results, tmp_path):
     """capture-check on the made views of the whole board (written as a capture set): no
     "IR too dark" warning on a view the detector finds, a not-found warning exactly where it
@@ -133,3 +135,30 @@ def test_capture_check_warnings_agree_with_detection(results, tmp_path):
             if r["cond"].startswith("hot") and r["det"].found:
                 sat = row.figures["ir"]["saturated_board"]
                 assert sat is not None and sat > 0, what
+
+
+def test_partial_board_on_a_render_gets_the_true_ids():
+    """A rendered 9x6 board in 320x240 IR (no noise), cut so that a third of it is out of
+    the image: with partial=True the corners in view come back with the ids of the whole
+    board; without it the board is not found. Error bound: the saddle fit's error on such
+    noise-free renders is about 0.05 px (docs/detection.md, "Accuracy, measured"); 3x that
+    per view, over the corners one spacing inside the cut, where the window is whole."""
+    from test_checkerboard import BOARD, IR_CAM, look_pose, render, to_ir16
+
+    from tofcal.detect.checkerboard import detect_checkerboard
+
+    R, t = look_pose(BOARD, distance_mm=900.0, tilt_deg=(10.0, -15.0), roll_deg=5.0)
+    img, true = render(BOARD, IR_CAM, R, t, ss=8, blur_px=0.5)
+    ir = to_ir16(img)
+    x_cut = int(true[:, 0].min() + 0.35 * np.ptp(true[:, 0]))
+    cut = np.ascontiguousarray(ir[:, x_cut:])
+    true_cut = true - [x_cut, 0.0]
+    assert not detect_checkerboard(cut, BOARD, camera="ir").found
+    d = detect_checkerboard(cut, BOARD, camera="ir", partial=True)
+    assert d.found and d.quality.get("partial"), d.error
+    inside = np.flatnonzero(true_cut[:, 0] >= -0.5)
+    assert set(d.ids) <= set(inside.tolist()) and len(d.ids) >= 0.8 * len(inside), (d.ids, inside)
+    err = np.linalg.norm(d.points_px - true_cut[d.ids], axis=1)
+    sp = np.median(np.linalg.norm(np.diff(true.reshape(BOARD.rows, BOARD.cols, 2), axis=1), axis=2))
+    deep = true_cut[d.ids, 0] >= sp
+    assert np.sqrt(np.mean(err[deep] ** 2)) < 0.15, err

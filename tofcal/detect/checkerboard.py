@@ -28,7 +28,7 @@ squares instead of inner corners, and the error says so.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -419,15 +419,16 @@ PARTIAL_MIN_POINTS = 9           # a partial grid needs at least this many corne
 
 
 def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
-                      saturated: np.ndarray | None = None) -> list[tuple[np.ndarray, tuple[int, int], str, float, str]]:
-    """Parts of the board in view, largest first: ``cv2.findChessboardCornersSBWithMeta`` with
-    CALIB_CB_LARGER on each SB preparation and scale of ``attempts``, with the minimum sizes
-    (board cols x 3), (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3;
-    the first size that finds a grid ends the search on that preparation). Only grids whose
-    cells alternate and that lie in the image, each grid once.
+                      saturated: np.ndarray | None = None) -> Iterator[tuple[np.ndarray, tuple[int, int], str, float, str]]:
+    """Parts of the board in view, one at a time (a generator: the caller stops at the first
+    it can place): ``cv2.findChessboardCornersSBWithMeta`` with CALIB_CB_LARGER on each SB
+    preparation and scale of ``attempts``, with the minimum sizes (board cols x 3),
+    (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3; the first size that
+    finds a grid ends the search on that preparation, so the larger parts come first). Only
+    grids whose cells alternate and that lie in the image, each grid once.
 
-    Returns [(corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
-    scale, preparation)], the most corners first (ties: the order of the attempts)."""
+    Yields (corners (n, 2) px, row-major over the grid, (grid cols, grid rows), method,
+    scale, preparation)."""
     import cv2
 
     prepared: dict[str, np.ndarray] = {"stretch": img8}
@@ -460,14 +461,16 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
                        for q, *_ in found):
                 name = "sb-partial" if prep == "stretch" else f"sb-partial-{prep}"
                 found.append((pts, (gc, gr), _method(name, f), f, prep))
+                yield found[-1]
             break
-    return sorted(found, key=lambda x: -len(x[0]))
 
 
-def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, bool]:
-    """Where the board's pattern visibly ends around a (rows, cols, 2) grid: the square row
-    just outside the corners alternates (the board's own outer squares) and the row one
-    further out, inside the image, does not (the plain margin). Keys "c-", "c+", "r-", "r+"
+def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, str]:
+    """What lies past each side of a (rows, cols, 2) grid: ``"end"`` where the board's
+    pattern visibly ends (the square row just outside the corners alternates -- the board's
+    own outer squares -- and the row one further out, inside the image, does not: the plain
+    margin), ``"open"`` where those rows leave the image (the board may go on out of view),
+    ``""`` otherwise (inside the image, and not the board's end). Keys "c-", "c+", "r-", "r+"
     (before the first / after the last column, before the first / after the last row)."""
     import cv2
 
@@ -475,7 +478,7 @@ def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[s
     k = np.arange(cols * rows)
     grid = np.stack([k % cols, k // cols], axis=1).astype(np.float64)
     H, _ = cv2.findHomography(grid, G.reshape(-1, 2).astype(np.float64))
-    out = {"c-": False, "c+": False, "r-": False, "r+": False}
+    out = {"c-": "", "c+": "", "r-": "", "r+": ""}
     if H is None:
         return out
     img = img8.astype(np.float32)
@@ -485,13 +488,24 @@ def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[s
              "c-": (ridx, -0.5, -1.5, False), "c+": (ridx, cols - 0.5, cols + 0.5, False)}
     for key, (along, at, beyond, is_row) in sides.items():
         def alt(pos):
-            fixed = np.full_like(along, pos)
-            return _side_alternation(img, H, along, fixed) if is_row else _side_alternation(img, H, fixed, along)
+            # the whole side, else without its end squares (a side that runs to a cut edge of
+            # the image, through the board's other axis)
+            for a in (along, along[1:], along[:-1], along[1:-1]):
+                if len(a) < 3:
+                    continue
+                fixed = np.full_like(a, pos)
+                v = _side_alternation(img, H, a, fixed) if is_row else _side_alternation(img, H, fixed, a)
+                if v is not None:
+                    return v
+            return None
         a_b = alt(at)
-        if a_b is None or a_b < 5.0:
+        if a_b is None:
+            out[key] = "open"
+            continue
+        if a_b < 5.0:
             continue
         a_o = alt(beyond)
-        out[key] = a_o is not None and a_o <= ratio * a_b
+        out[key] = "open" if a_o is None else ("end" if a_o <= ratio * a_b else "")
     return out
 
 
@@ -503,8 +517,9 @@ def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, in
     on the board (as found, or transposed for a non-square board) is put in canonical order
     (:func:`canonical_order`: the same rule as a whole board, so a corner gets the id it has
     when the whole board is seen) and kept when it fits: along each board axis the grid is
-    either as long as the board, or shorter and the pattern's end is seen on exactly one
-    side (:func:`_grid_ends`), which fixes the offset. Exactly one fitting way is needed.
+    either as long as the board, or shorter, the pattern's end seen on one side and the
+    other side leaving the image (:func:`_grid_ends`), which fixes the offset. Exactly one
+    fitting way is needed.
     Returns (points (n, 2) in the order of ids, ids (n,), (grid cols, grid rows), order) or
     (None, why not).
     """
@@ -525,8 +540,8 @@ def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, in
         for n, N, lo, hi in ((ac, board.cols, ends["c-"], ends["c+"]), (ar, board.rows, ends["r-"], ends["r+"])):
             if n == N:
                 offs.append(0)
-            elif lo != hi:
-                offs.append(0 if lo else N - n)
+            elif {lo, hi} == {"end", "open"}:  # the board ends on one side, goes out of view on the other
+                offs.append(0 if lo == "end" else N - n)
             else:
                 offs.append(None)
         if None in offs:
