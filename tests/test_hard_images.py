@@ -20,14 +20,17 @@ sys.path.insert(0, str(Path(__file__).parent))
 import hard_images as H  # noqa: E402
 from conftest import real_set  # noqa: E402
 
-#: the views the test makes hard (stems), a few per set
-VIEWS = {"kinect2-alberttjc": ["0000", "0073"], "poveryang-tof100": ["3", "12"], "digua-tof-rgb": ["0001"]}
+#: the views the test makes hard (stems), a few per set (bench/hard.py runs 14)
+VIEWS = {"kinect2-alberttjc": ["0018", "0073"], "poveryang-tof100": ["3", "12"], "digua-tof-rgb": ["0001"]}
 
-#: views tofcal recovers that the careful person does not (measured; bench/hard.py has more):
-#: a regression here means a recovery was lost
+#: views tofcal recovers that the careful person does not (measured by bench/hard.py, same
+#: seeds): a regression here means a recovery was lost
 RECOVERED = {
-    "hot_inside": {"poveryang-tof100/12", "digua-tof-rgb/0001"},
-    "dark": {"digua-tof-rgb/0001"},
+    "hot_inside": {"poveryang-tof100/12"},
+    "hot_beside": {"poveryang-tof100/12"},
+    "crop": {"kinect2-alberttjc/0073"},
+    "hot_inside+crop": {"kinect2-alberttjc/0018", "poveryang-tof100/3", "digua-tof-rgb/0001"},
+    "dark+crop": {"digua-tof-rgb/0001"},
 }
 
 

@@ -420,8 +420,8 @@ PARTIAL_MIN_POINTS = 9           # a partial grid needs at least this many corne
 
 def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, float]],
                       saturated: np.ndarray | None = None) -> Iterator[tuple[np.ndarray, tuple[int, int], str, float, str]]:
-    """Parts of the board in view, one at a time (a generator: the caller stops at the first
-    it can place): ``cv2.findChessboardCornersSBWithMeta`` with CALIB_CB_LARGER on each SB
+    """Parts of the board in view, one at a time (a generator):
+    ``cv2.findChessboardCornersSBWithMeta`` with CALIB_CB_LARGER on each SB
     preparation and scale of ``attempts``, with the minimum sizes (board cols x 3),
     (3 x board rows), 3x3 in turn (a grown 3x3 alone often stops at 3x3; the first size that
     finds a grid ends the search on that preparation, so the larger parts come first). Only
@@ -1082,13 +1082,15 @@ def detect_checkerboard(
     gcols, grows = board.cols, board.rows
     part_why = ""
     if corners is None and partial:
+        # the largest part placed (the first placed is often a row short of the view)
         for pc, gsize, pmethod, pscale, pprep in find_partial_grid(g8, board, attempts=attempts, saturated=sat):
             placed = place_partial(g8, pc, gsize, board)
             if placed[0] is not None:
-                corners, ids, (gcols, grows), _ = placed
-                method, scale, prep = pmethod, pscale, pprep
-                break
-            part_why = part_why or f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
+                if corners is None or len(placed[1]) > len(ids):
+                    corners, ids, (gcols, grows), _ = placed
+                    method, scale, prep = pmethod, pscale, pprep
+            else:
+                part_why = part_why or f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
     if corners is None:
         msg = f"{source}: no {board.cols}x{board.rows} checkerboard found{part_why}"
         if hint:
