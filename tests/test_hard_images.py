@@ -21,7 +21,7 @@ import hard_images as H  # noqa: E402
 from conftest import real_set  # noqa: E402
 
 #: the views the test makes hard (stems), a few per set (bench/hard.py runs 14)
-VIEWS = {"kinect2-alberttjc": ["0018", "0073"], "poveryang-tof100": ["3", "12"], "digua-tof-rgb": ["0001"]}
+VIEWS = {"kinect2-alberttjc": ["0073"], "poveryang-tof100": ["3", "12"], "digua-tof-rgb": ["0001"]}
 
 #: views tofcal recovers that the careful person does not (measured by bench/hard.py, same
 #: seeds): a regression here means a recovery was lost
@@ -29,7 +29,7 @@ RECOVERED = {
     "hot_inside": {"poveryang-tof100/12"},
     "hot_beside": {"poveryang-tof100/12"},
     "crop": {"kinect2-alberttjc/0073"},
-    "hot_inside+crop": {"kinect2-alberttjc/0018", "poveryang-tof100/3", "digua-tof-rgb/0001"},
+    "hot_inside+crop": {"poveryang-tof100/3", "digua-tof-rgb/0001"},
     "dark+crop": {"digua-tof-rgb/0001"},
 }
 

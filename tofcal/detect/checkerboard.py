@@ -465,6 +465,18 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
             break
 
 
+def _corners_in_view(points: np.ndarray, ids: np.ndarray, board: Board, shape: tuple[int, ...]) -> int:
+    """How many of the board's corners lie in the image, by an affine fit of a placed part
+    (board grid -> px; a homography extrapolated from a few rows was seen 3x off)."""
+    ids = np.asarray(ids)
+    A = np.column_stack([ids % board.cols, ids // board.cols, np.ones(len(ids))]).astype(np.float64)
+    M, *_ = np.linalg.lstsq(A, np.asarray(points, np.float64).reshape(-1, 2), rcond=None)
+    k = np.arange(board.n_points)
+    px = np.column_stack([k % board.cols, k // board.cols, np.ones(board.n_points)]) @ M
+    h, w = shape[:2]
+    return int(np.sum((px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)))
+
+
 def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, str]:
     """What lies past each side of a (rows, cols, 2) grid: ``"end"`` where the board's
     pattern visibly ends (the square row just outside the corners alternates -- the board's
@@ -1089,6 +1101,8 @@ def detect_checkerboard(
                 if corners is None or len(placed[1]) > len(ids):
                     corners, ids, (gcols, grows), _ = placed
                     method, scale, prep = pmethod, pscale, pprep
+                    if len(ids) >= _corners_in_view(corners, ids, board, g8.shape):
+                        break  # every corner of the board in view: no larger part to find
             else:
                 part_why = part_why or f"; a {gsize[0]}x{gsize[1]} part was found but not placed: {placed[1]}"
     if corners is None:
