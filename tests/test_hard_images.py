@@ -94,13 +94,18 @@ def test_corner_error_within_the_reference_noise(results, cond):
 
 @pytest.mark.realdata
 def test_partial_views_have_the_reference_ids(results):
-    """A cut board tofcal keeps is placed on the board: its ids are the reference's (score
-    checks every id), and it says it is partial."""
-    rs = [r for r in results if "crop" in r["cond"] and r["tofcal"].found]
-    assert rs, "no partial view found at all"
+    """Every cut board tofcal returns (found or not by the score's coverage rule) is placed
+    right: each corner within MATCH_PX of the reference corner of the same id, and it says
+    it is partial. A wrong placement would be worse than none."""
+    rs = [r for r in results if "crop" in r["cond"] and r["det"].found]
+    assert rs, "no partial view detected at all"
     for r in rs:
-        assert r["tofcal"].ids_ok and r["det"].quality.get("partial"), r["key"]
-        assert r["det"].n_points < len(r["view"].ref_ids) + 1
+        d, mv = r["det"], r["view"]
+        assert d.quality.get("partial") and d.n_points < mv.ref_ids.size + 1, r["key"]
+        ref = dict(zip(mv.ref_ids.tolist(), mv.ref_px))
+        assert set(d.ids.tolist()) <= set(ref), (r["key"], r["cond"], sorted(set(d.ids.tolist()) - set(ref)))
+        err = np.array([np.linalg.norm(p - ref[i]) for p, i in zip(d.points_px, d.ids)])
+        assert err.max() <= H.MATCH_PX, (r["key"], r["cond"], float(err.max()))
 
 
 @pytest.mark.realdata
