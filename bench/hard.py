@@ -6,7 +6,9 @@ darkened 8-32x with read noise, and combinations), each scored against the corne
 detects in the untouched image (the reference; crops shift it). Per condition: views
 found by tofcal (``tofcal.detect.checkerboard.detect_checkerboard``, ``partial=True`` on the
 cut views) and by the baseline (``hard_images.careful_person``), the views only one of
-them finds (named), and the median RMS corner error against the reference.
+them finds (named), the views where tofcal returned corners with a wrong id or off the
+reference ("tofcal wrong": a misplaced partial board), and the median RMS corner error
+against the reference.
 
     python bench/hard.py            # prints the table (markdown) and writes bench/out/hard.json
 """
@@ -61,6 +63,8 @@ def run_hard(data: Path, plan: dict[str, tuple[int, int]] | None = None,
                       f"person {int(s_b.found)} ({t_base:.1f} s)", file=sys.stderr, flush=True)
                 rows.append({"set": name, "view": stem, "condition": cond, "params": mv.params,
                              "tofcal": {"found": s_t.found, "rms_px": s_t.rms_px, "method": d.method,
+                                        # a detection with a wrong id or a corner off the reference
+                                        "wrong": bool(d.found and (not s_t.ids_ok or s_t.n_wrong > 0)),
                                         "n": s_t.n_matched, "time_s": t_tofcal},
                              "baseline": {"found": s_b.found, "rms_px": s_b.rms_px, "method": bname,
                                           "n": s_b.n_matched, "time_s": t_base}})
@@ -83,16 +87,18 @@ def table(rows: list[dict[str, Any]], conditions) -> list[dict[str, Any]]:
                     "baseline": sum(r["baseline"]["found"] for r in rs),
                     "only_tofcal": [f"{r['set']}/{r['view']}" for r in rs if r["tofcal"]["found"] and not r["baseline"]["found"]],
                     "only_baseline": [f"{r['set']}/{r['view']}" for r in rs if r["baseline"]["found"] and not r["tofcal"]["found"]],
+                    "tofcal_wrong": [f"{r['set']}/{r['view']}" for r in rs if r["tofcal"].get("wrong")],
                     "tofcal_rms_px": med("tofcal"), "baseline_rms_px": med("baseline")})
     return out
 
 
 def markdown(t: list[dict[str, Any]]) -> str:
     L = ["| condition | views | tofcal found | careful person found | only tofcal | only the person | "
-         "tofcal median RMS (px) | person median RMS (px) |", "|---|---|---|---|---|---|---|---|"]
+         "tofcal wrong | tofcal median RMS (px) | person median RMS (px) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in t:
         L.append(f"| {r['condition']} | {r['views']} | {r['tofcal']} | {r['baseline']} | "
                  f"{', '.join(r['only_tofcal']) or '-'} | {', '.join(r['only_baseline']) or '-'} | "
+                 f"{', '.join(r.get('tofcal_wrong', [])) or '-'} | "
                  f"{r['tofcal_rms_px']:.3f} | {r['baseline_rms_px']:.3f} |")
     return "\n".join(L)
 

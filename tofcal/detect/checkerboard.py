@@ -477,13 +477,17 @@ def _corners_in_view(points: np.ndarray, ids: np.ndarray, board: Board, shape: t
     return int(np.sum((px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)))
 
 
-def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[str, str]:
+def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5,
+               saturated: np.ndarray | None = None) -> dict[str, str]:
     """What lies past each side of a (rows, cols, 2) grid: ``"end"`` where the board's
     pattern visibly ends (the square row just outside the corners alternates -- the board's
     own outer squares -- and the row one further out, inside the image, does not: the plain
     margin), ``"open"`` where those rows leave the image (the board may go on out of view),
-    ``""`` otherwise (inside the image, and not the board's end). Keys "c-", "c+", "r-", "r+"
-    (before the first / after the last column, before the first / after the last row)."""
+    ``""`` otherwise (inside the image, and not the board's end). A flat row one further out
+    that is clipped (``saturated``, (h, w) bool: more than a tenth of its square centres at
+    the top code) is not an end: clipping flattens squares as well as a margin. Keys "c-",
+    "c+", "r-", "r+" (before the first / after the last column, before the first / after the
+    last row)."""
     import cv2
 
     rows, cols = G.shape[:2]
@@ -517,12 +521,21 @@ def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5) -> dict[s
         if a_b < 5.0:
             continue
         a_o = alt(beyond)
+        if a_o is not None and a_o <= ratio * a_b and saturated is not None:
+            g = (np.column_stack([along, np.full_like(along, beyond)]) if is_row
+                 else np.column_stack([np.full_like(along, beyond), along]))
+            q = np.rint(cv2.perspectiveTransform(g.reshape(-1, 1, 2), H).reshape(-1, 2)).astype(int)
+            hh, ww = saturated.shape
+            q = q[(q[:, 0] >= 0) & (q[:, 0] < ww) & (q[:, 1] >= 0) & (q[:, 1] < hh)]
+            if len(q) and float(saturated[q[:, 1], q[:, 0]].mean()) > 0.1:
+                continue  # clipped, not the plain margin
         out[key] = "open" if a_o is None else ("end" if a_o <= ratio * a_b else "")
     return out
 
 
 def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, int],
-                  board: Board) -> tuple[np.ndarray, np.ndarray, tuple[int, int], str] | tuple[None, str]:
+                  board: Board, *, saturated: np.ndarray | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, tuple[int, int], str] | tuple[None, str]:
     """Which corners of the board a partial grid is, from where the pattern visibly ends.
 
     points : (n, 2) px row-major over ``grid_size`` (cols, rows). Each way of laying the grid
@@ -532,6 +545,7 @@ def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, in
     either as long as the board, or shorter, the pattern's end seen on one side and the
     other side leaving the image (:func:`_grid_ends`), which fixes the offset. Exactly one
     fitting way is needed.
+    saturated : (h, w) bool, the clipped pixels (a clipped row is not taken for the margin).
     Returns (points (n, 2) in the order of ids, ids (n,), (grid cols, grid rows), order) or
     (None, why not).
     """
@@ -547,7 +561,7 @@ def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, in
         if board.cols == board.rows and order.startswith(("transpose", "rot90", "rot270")):
             ac, ar = ar, ac
         C = P.reshape(ar, ac, 2)
-        ends = _grid_ends(img8, C)
+        ends = _grid_ends(img8, C, saturated=saturated)
         offs = []
         for n, N, lo, hi in ((ac, board.cols, ends["c-"], ends["c+"]), (ar, board.rows, ends["r-"], ends["r+"])):
             if n == N:
@@ -1096,7 +1110,7 @@ def detect_checkerboard(
     if corners is None and partial:
         # the largest part placed (the first placed is often a row short of the view)
         for pc, gsize, pmethod, pscale, pprep in find_partial_grid(g8, board, attempts=attempts, saturated=sat):
-            placed = place_partial(g8, pc, gsize, board)
+            placed = place_partial(g8, pc, gsize, board, saturated=sat)
             if placed[0] is not None:
                 if corners is None or len(placed[1]) > len(ids):
                     corners, ids, (gcols, grows), _ = placed
