@@ -483,9 +483,9 @@ def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5,
     pattern visibly ends (the square row just outside the corners alternates -- the board's
     own outer squares -- and the row one further out, inside the image, does not: the plain
     margin), ``"open"`` where those rows leave the image (the board may go on out of view),
-    ``""`` otherwise (inside the image, and not the board's end). A flat row one further out
-    that is clipped (``saturated``, (h, w) bool: more than a tenth of its square centres at
-    the top code) is not an end: clipping flattens squares as well as a margin. Keys "c-",
+    ``""`` otherwise (inside the image, and not the board's end). Where the two rows touch a
+    (nearly) clipped pixel (``saturated``, (h, w) bool) the side is not an end either:
+    clipping flattens squares as well as a margin. Keys "c-",
     "c+", "r-", "r+" (before the first / after the last column, before the first / after the
     last row)."""
     import cv2
@@ -522,13 +522,20 @@ def _grid_ends(img8: np.ndarray, G: np.ndarray, *, ratio: float = 0.5,
             continue
         a_o = alt(beyond)
         if a_o is not None and a_o <= ratio * a_b and saturated is not None:
-            g = (np.column_stack([along, np.full_like(along, beyond)]) if is_row
-                 else np.column_stack([np.full_like(along, beyond), along]))
+            # the two rows' squares, sampled on a 5x5 lattice each
+            o = np.linspace(-0.4, 0.4, 5)
+            g = []
+            for pos in (at, beyond):
+                for da in o:
+                    for db in o:
+                        g.append(np.column_stack([along + da, np.full_like(along, pos + db)]) if is_row
+                                 else np.column_stack([np.full_like(along, pos + db), along + da]))
+            g = np.concatenate(g)
             q = np.rint(cv2.perspectiveTransform(g.reshape(-1, 1, 2), H).reshape(-1, 2)).astype(int)
             hh, ww = saturated.shape
             q = q[(q[:, 0] >= 0) & (q[:, 0] < ww) & (q[:, 1] >= 0) & (q[:, 1] < hh)]
-            if len(q) and float(saturated[q[:, 1], q[:, 0]].mean()) > 0.1:
-                continue  # clipped, not the plain margin
+            if len(q) and saturated[q[:, 1], q[:, 0]].any():
+                continue  # (nearly) clipped there: a flat row may be clipped squares, not the margin
         out[key] = "open" if a_o is None else ("end" if a_o <= ratio * a_b else "")
     return out
 
@@ -545,7 +552,8 @@ def place_partial(img8: np.ndarray, points: np.ndarray, grid_size: tuple[int, in
     either as long as the board, or shorter, the pattern's end seen on one side and the
     other side leaving the image (:func:`_grid_ends`), which fixes the offset. Exactly one
     fitting way is needed.
-    saturated : (h, w) bool, the clipped pixels (a clipped row is not taken for the margin).
+    saturated : (h, w) bool, the clipped (or nearly clipped) pixels: a row there is not taken
+    for the margin.
     Returns (points (n, 2) in the order of ids, ids (n,), (grid cols, grid rows), order) or
     (None, why not).
     """
@@ -1108,9 +1116,11 @@ def detect_checkerboard(
     gcols, grows = board.cols, board.rows
     part_why = ""
     if corners is None and partial:
+        # near the top code (80 %) the pattern may be clipped away: not taken for a margin
+        near_top = None if sat is None else grey >= 0.8 * np.iinfo(grey.dtype).max
         # the largest part placed (the first placed is often a row short of the view)
         for pc, gsize, pmethod, pscale, pprep in find_partial_grid(g8, board, attempts=attempts, saturated=sat):
-            placed = place_partial(g8, pc, gsize, board, saturated=sat)
+            placed = place_partial(g8, pc, gsize, board, saturated=near_top)
             if placed[0] is not None:
                 if corners is None or len(placed[1]) > len(ids):
                     corners, ids, (gcols, grows), _ = placed
