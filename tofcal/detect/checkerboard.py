@@ -1116,8 +1116,11 @@ def detect_checkerboard(
     gcols, grows = board.cols, board.rows
     part_why = ""
     if corners is None and partial:
-        # near the top code (80 %) the pattern may be clipped away: not taken for a margin
-        near_top = None if sat is None else grey >= 0.8 * np.iinfo(grey.dtype).max
+        # in an image with a saturated hot spot, near the top code (80 %) the pattern may be
+        # clipped away: not taken for a margin
+        near_top = None
+        if sat is not None and float(sat.mean()) >= SATURATED_MIN_FRACTION:
+            near_top = grey >= 0.8 * np.iinfo(grey.dtype).max
         # the largest part placed (the first placed is often a row short of the view)
         for pc, gsize, pmethod, pscale, pprep in find_partial_grid(g8, board, attempts=attempts, saturated=sat):
             placed = place_partial(g8, pc, gsize, board, saturated=near_top)
