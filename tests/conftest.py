@@ -31,6 +31,18 @@ def real_set(name: str) -> Path:
     return d
 
 
+@pytest.fixture(scope="session")
+def kinect2_detected(tmp_path_factory):
+    """The real Kinect v2 set and its detections (``tofcal detect``, once per session):
+    (set folder, detections.json)."""
+    from tofcal.cli import main
+
+    root = real_set("kinect2-alberttjc")
+    det = tmp_path_factory.mktemp("k2det") / "det.json"
+    assert main(["-q", "detect", str(root), "-o", str(det), "-j", "2"]) == 0
+    return root, det
+
+
 @pytest.fixture
 def run_cli(capsys):
     """Run the tofcal CLI in-process: returns (exit_code, stdout, stderr)."""

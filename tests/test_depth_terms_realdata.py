@@ -13,17 +13,13 @@ import json
 
 import pytest
 
-from conftest import real_set
-
 
 @pytest.fixture(scope="module")
-def kinect2_runs(tmp_path_factory):
+def kinect2_runs(tmp_path_factory, kinect2_detected):
     from tofcal.cli import main
 
-    root = real_set("kinect2-alberttjc")
+    root, det = kinect2_detected
     tmp = tmp_path_factory.mktemp("k2depth")
-    det = tmp / "det.json"
-    assert main(["-q", "detect", str(root), "-o", str(det), "-j", "2"]) == 0
     out = {}
     for model in ("scale_offset", "scale_pixel_offset", "scale_pixel_offset_wiggle"):
         calib = tmp / f"{model}.json"

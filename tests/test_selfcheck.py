@@ -5,7 +5,6 @@ out, --no-depth converging, ours against the sensor's own calibration on held-ou
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +14,6 @@ from tofcal.check.selfcheck import (depth_kind_fits, depth_trend, disagreeing_vi
                                     noise_ratios)
 from tofcal.depth_model import get_model
 
-sys.path.insert(0, str(Path(__file__).parent))
-from conftest import real_set  # noqa: E402
 
 
 # --- the pure checks -----------------------------------------------------------------------------
@@ -114,14 +111,9 @@ def test_inverted_board_contrast_is_a_magnitude_and_found_boards_are_not_too_dar
 
 # --- the real Kinect v2 set ------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def kinect2(tmp_path_factory):
-    from tofcal.cli import main
-
-    root = real_set("kinect2-alberttjc")
-    tmp = tmp_path_factory.mktemp("k2")
-    det = tmp / "det.json"
-    assert main(["-q", "detect", str(root), "-o", str(det), "-j", "2"]) == 0
-    return root, det, tmp
+def kinect2(tmp_path_factory, kinect2_detected):
+    root, det = kinect2_detected
+    return root, det, tmp_path_factory.mktemp("k2")
 
 
 def _reference_calib(root: Path, out: Path) -> Path:
