@@ -31,11 +31,15 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..errors import InputError, SolveError
+from ..projection import project_board
 
 #: the floating camera's parameters, in the order of the solve
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
 REASONS = ("points", "texture", "flat", "inliers")
+#: after the first solve, the inliers are chosen again with the refined camera this many times
+#: (three: five or a 4 px gate changed nothing measurable on the 12 MP shots)
+REGATE_PASSES = 3
 
 
 class RefineError(SolveError):
@@ -627,6 +631,16 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
         rd = prob.data(x, jac=False)[0] / prob.sw
         sigma = max(1.4826 * float(np.median(np.abs(rd))), 1e-3)
         x, std, info, prob = _solve(P, qq, w, x, free, sigma_px=sigma, **prior, options=options)
+        # RANSAC with the offline intrinsics keeps only what one pose fits with them: on a 12 MP
+        # shot, the back wall alone (a plane, where focal length, principal point, k1 and tilt
+        # trade; measured: 0 of 4846 near points kept, principal point 1.5 px off). The inliers
+        # are chosen again with the refined camera and the solve repeated.
+        for _ in range(REGATE_PASSES):
+            uv = project_board(P_ref[idx], x[9:12].reshape(1, 3), x[12:15].reshape(1, 3), x[:9], jac=False)[0]
+            inl = np.linalg.norm(uv - q[idx], axis=1) <= float(options.ransac_px)
+            sel = idx[inl]
+            P, qq, w = P_ref[sel], q[sel], wgt[sel]
+            x, std, info, prob = _solve(P, qq, w, x, free, sigma_px=sigma, **prior, options=options)
         held: list[str] = []
         limits = dict(options.max_std)
         for n, s in options.prior_dist:
