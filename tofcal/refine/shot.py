@@ -459,9 +459,7 @@ class _Problem:
         from ..solve.lm import project_with_jacobian
 
         if not jac:
-            from ..projection import project_board
-
-            uv = project_board(self.P, x[9:12].reshape(1, 3), x[12:15].reshape(1, 3), x[:9], jac=False)[0]
+            uv = _project(self.P, x)
             return (uv - self.q).ravel() * self.sw, None
         uv, J = project_with_jacobian(self.P, x[9:12], x[12:15], *x[:4], x[4:9])
         # J columns: rvec, tvec, fx fy cx cy, dist (OpenCV order k1 k2 p1 p2 k3) -> x's order
@@ -525,6 +523,12 @@ class _Problem:
         d = np.zeros(len(x))
         d[self.free] = d_shared
         return out + d  # the Jacobian is d / d rvec (tofcal.projection.project_board)
+
+
+def _project(P: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels of the (N, 3) reference-frame points ``P`` in the camera of the solve's
+    vector ``x`` (intrinsics x[:9], rvec x[9:12], tvec x[12:15])."""
+    return project_board(P, x[9:12].reshape(1, 3), x[12:15].reshape(1, 3), x[:9], jac=False)[0]
 
 
 def _solve(P, q, w, x0, free, *, x_prior, centre_prior_mm, sigma_px, options):
@@ -636,7 +640,7 @@ def refine_shot(calib: dict[str, Any], camera_image: np.ndarray, bridge_image: n
         # trade; measured: 0 of 4846 near points kept, principal point 1.5 px off). The inliers
         # are chosen again with the refined camera and the solve repeated.
         for _ in range(REGATE_PASSES):
-            uv = project_board(P_ref[idx], x[9:12].reshape(1, 3), x[12:15].reshape(1, 3), x[:9], jac=False)[0]
+            uv = _project(P_ref[idx], x)
             inl = np.linalg.norm(uv - q[idx], axis=1) <= float(options.ransac_px)
             sel = idx[inl]
             P, qq, w = P_ref[sel], q[sel], wgt[sel]
