@@ -234,77 +234,73 @@ WIGGLE_MODULATION_MHZ = 80.0
 WIGGLE_PERIOD_MM = 299_792_458.0e3 / (8.0 * WIGGLE_MODULATION_MHZ * 1e6)
 
 
-class ScaleOffsetWiggle(DepthCorrection):
+class _Wiggle:
+    """The wiggle term shared by the wiggle models: ``a sin(2 pi m / P) + b cos(2 pi m / P)``
+    with m the measured distance and P = :data:`WIGGLE_PERIOD_MM` fixed; the amplitudes (a, b)
+    are the model's last two parameters; ``period_mm`` written to and checked in results files."""
+
+    period_mm = WIGGLE_PERIOD_MM
+
+    def _wiggle(self, ab, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(the term, its (N, 2) derivative by (a, b), its derivative by m) at measured ``m``."""
+        ph = 2.0 * np.pi * m / self.period_mm
+        s, c = np.sin(ph), np.cos(ph)
+        k = 2.0 * np.pi / self.period_mm
+        return ab[0] * s + ab[1] * c, np.column_stack([s, c]), k * (ab[0] * c - ab[1] * s)
+
+    def to_dict(self, params, std=None):
+        return {**DepthCorrection.to_dict(self, params, std), "period_mm": float(self.period_mm)}
+
+    def params_from_dict(self, d):
+        p = self.period_mm
+        if "period_mm" in d and abs(float(d["period_mm"]) - p) > 1e-6 * p:
+            raise InputError(f"depth model {self.name}: period_mm {d['period_mm']} is not the {p:.1f} mm tofcal's "
+                             "wiggle uses")
+        return DepthCorrection.params_from_dict(self, d)
+
+
+class ScaleOffsetWiggle(_Wiggle, DepthCorrection):
     """``true = scale * m + offset_mm + a_mm sin(2 pi m / P) + b_mm cos(2 pi m / P)`` with m the
     measured distance and P = :data:`WIGGLE_PERIOD_MM` fixed (the distance-dependent
     "wiggling" of four-bucket ToF: a sinusoid, linear in its two amplitudes, with the period
     the modulation frequency sets, rather than a spline whose knots the few board distances of
     a calibration set cannot place)."""
 
-    period_mm = WIGGLE_PERIOD_MM
     formula = (f"z = scale * m + offset_mm + wiggle_sin_mm sin(2 pi m / P) + wiggle_cos_mm cos(2 pi m / P), "
                f"m = z_measured, P = {WIGGLE_PERIOD_MM:.1f} mm")
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
-        ph = 2.0 * np.pi * m / self.period_mm
-        return params[0] * m + params[1] + params[2] * np.sin(ph) + params[3] * np.cos(ph)
+        return params[0] * m + params[1] + self._wiggle(params[2:4], m)[0]
 
     def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
-        ph = 2.0 * np.pi * m / self.period_mm
-        k = 2.0 * np.pi / self.period_mm
-        return (np.column_stack([m, np.ones_like(m), np.sin(ph), np.cos(ph)]),
-                params[0] + k * (params[2] * np.cos(ph) - params[3] * np.sin(ph)))
-
-    def to_dict(self, params, std=None):
-        return {**super().to_dict(params, std), "period_mm": float(self.period_mm)}
-
-    def params_from_dict(self, d):
-        _check_period(self, d)
-        return super().params_from_dict(d)
+        _, dab, dm = self._wiggle(params[2:4], m)
+        return np.column_stack([m, np.ones_like(m), dab]), params[0] + dm
 
 
-def _check_period(model: DepthCorrection, d: dict) -> None:
-    """InputError when a results file's wiggle ``period_mm`` is not the one tofcal uses."""
-    p = getattr(model, "period_mm")
-    if "period_mm" in d and abs(float(d["period_mm"]) - p) > 1e-6 * p:
-        raise InputError(f"depth model {model.name}: period_mm {d['period_mm']} is not the {p:.1f} mm tofcal's "
-                         "wiggle uses")
-
-
-class ScalePixelOffsetWiggle(ScalePixelOffset):
+class ScalePixelOffsetWiggle(_Wiggle, ScalePixelOffset):
     """:class:`ScalePixelOffset` plus the wiggle of :class:`ScaleOffsetWiggle`:
     ``true = m * (scale + pixel terms / 1000) + offset_mm + a sin(2 pi m / P) + b cos(2 pi m / P)``
     (both a pixel-position and a distance error, 9 parameters)."""
 
-    period_mm = WIGGLE_PERIOD_MM
     formula = ("z = m * (scale + (pixel_x x + ... + pixel_yy y^2) / 1000) + offset_mm + wiggle_sin_mm sin(2 pi m / P) "
                f"+ wiggle_cos_mm cos(2 pi m / P), m = z_measured, (x, y) the pixel scaled to -1..1, P = "
                f"{WIGGLE_PERIOD_MM:.1f} mm")
 
     def apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
-        ph = 2.0 * np.pi * m / self.period_mm
-        return super().apply(params, m, pix_n=pix_n) + params[7] * np.sin(ph) + params[8] * np.cos(ph)
+        return ScalePixelOffset.apply(self, params, m, pix_n=pix_n) + self._wiggle(params[7:9], m)[0]
 
     def d_apply(self, params, measured_mm, *, pix_n=None, amplitude=None):
         m = np.asarray(measured_mm, float)
-        dp, dm = super().d_apply(params, m, pix_n=pix_n)
-        ph = 2.0 * np.pi * m / self.period_mm
-        k = 2.0 * np.pi / self.period_mm
-        return (np.column_stack([dp, np.sin(ph), np.cos(ph)]),
-                dm + k * (params[7] * np.cos(ph) - params[8] * np.sin(ph)))
+        dp, dm = ScalePixelOffset.d_apply(self, params, m, pix_n=pix_n)
+        _, dab, dmw = self._wiggle(params[7:9], m)
+        return np.column_stack([dp, dab]), dm + dmw
 
     def measured_from_true(self, params, true_mm, *, pix_n=None, amplitude=None, iterations: int = 20):
+        # no closed form with the wiggle: the Newton iterations of the base class
         return DepthCorrection.measured_from_true(self, params, true_mm, pix_n=pix_n, iterations=iterations)
-
-    def to_dict(self, params, std=None):
-        return {**DepthCorrection.to_dict(self, params, std), "period_mm": float(self.period_mm)}
-
-    def params_from_dict(self, d):
-        _check_period(self, d)
-        return DepthCorrection.params_from_dict(self, d)
 
 
 REGISTRY: dict[str, DepthCorrection] = {
