@@ -249,6 +249,17 @@ def _lcn_sigma(h: int, prep: str) -> float:
     return 2.0 * s if prep == "lcn2" else s
 
 
+def _prepared(cache: dict[str, np.ndarray], img8: np.ndarray, prep: str,
+              saturated: np.ndarray | None = None) -> np.ndarray:
+    """``img8`` as an attempt's preparation needs it ("stretch": itself, in ``cache`` from the
+    start; "lcn", "lcn2": :func:`local_contrast`; "lcnsat": with the ``saturated`` pixels left
+    out), made once per preparation and kept in ``cache``."""
+    if prep not in cache:
+        cache[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], prep),
+                                     saturated=saturated if prep == "lcnsat" else None)
+    return cache[prep]
+
+
 def _side_alternation(img8: np.ndarray, H: np.ndarray, cs: np.ndarray, rs: np.ndarray) -> float | None:
     """|mean of parity-signed intensity| at square centres (grid units), sampled on a small
     cross inside each square; None when a sample falls outside the image."""
@@ -399,10 +410,7 @@ def find_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[str, str, 
         classic_tried = False
         rejected = None
         for kind, prep, f in attempts:
-            if prep not in prepared:
-                prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], "lcn" if prep == "lcnsat" else prep),
-                                                saturated=saturated if prep == "lcnsat" else None)
-            small = _resample(prepared[prep], f)
+            small = _resample(_prepared(prepared, img8, prep, saturated), f)
             if kind in ("sb", "sbq"):
                 c = _find_sb(small, size, accuracy=accuracy, exhaustive=(kind == "sb"))
             else:  # later classic attempts first check quickly that a board is there at all
@@ -450,10 +458,7 @@ def find_partial_grid(img8: np.ndarray, board: Board, *, attempts: list[tuple[st
         if kind != "sb" or (prep, f) in seen:
             continue
         seen.add((prep, f))
-        if prep not in prepared:
-            prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], "lcn" if prep == "lcnsat" else prep),
-                                            saturated=saturated if prep == "lcnsat" else None)
-        small = _resample(prepared[prep], f)
+        small = _resample(_prepared(prepared, img8, prep, saturated), f)
         for size in mins:
             cv2.setRNGSeed(0x7f4a)
             ok, c, meta = cv2.findChessboardCornersSBWithMeta(small, size, flags)
@@ -1047,9 +1052,7 @@ def _spec_hint(img8: np.ndarray, board: Board, attempts: list[tuple[str, str, fl
     sb = [a for a in attempts if a[0] == "sb"][:3]
     for c, r in _hint_sizes(board.cols, board.rows):
         for _, prep, f in sb:
-            if prep not in prepared:
-                prepared[prep] = local_contrast(img8, _lcn_sigma(img8.shape[0], prep))
-            small = _resample(prepared[prep], f)
+            small = _resample(_prepared(prepared, img8, prep), f)
             found = _find_sb(small, (c, r), accuracy=False, exhaustive=False)
             if found is None:
                 continue
