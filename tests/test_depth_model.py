@@ -70,7 +70,7 @@ def test_jacobian_of_the_inverse(name):
 
 
 def test_pixel_model_needs_the_pixels_and_depth_only_models_ignore_them():
-    from tofcal.depth_model import normalized_pixel, pixel_grid
+    from tofcal.depth_model import normalized_pixel, normalized_pixel_grid
 
     m = get_model("scale_offset_pixel")
     p = np.array(PARAMS["scale_offset_pixel"])
@@ -82,7 +82,7 @@ def test_pixel_model_needs_the_pixels_and_depth_only_models_ignore_them():
     # the image's outer edges at -1 / +1, its centre at 0 (OpenCV pixel centres)
     assert np.allclose(normalized_pixel(np.array([[-0.5, -0.5], [511.5, 423.5], [255.5, 211.5]]), (512, 424)),
                        [[-1, -1], [1, 1], [0, 0]])
-    g = pixel_grid((4, 3))
+    g = normalized_pixel_grid((4, 3))
     assert g.shape == (3, 4, 2) and np.allclose(g[0, 0], [-0.75, -2 / 3]) and np.allclose(g[2, 3], [0.75, 2 / 3])
     # at the image centre the pixel terms vanish; at the right edge x = 1 adds c_x + c_xx
     assert m.apply(p, np.array([1000.0]), pix_n=np.zeros((1, 2)))[0] == pytest.approx(1.004 * 1000 - 6.0)

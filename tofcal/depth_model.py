@@ -332,11 +332,13 @@ def normalized_pixel(pixel_px: np.ndarray, image_size: tuple[int, int]) -> np.nd
     return np.stack([(2.0 * p[..., 0] + 1.0 - w) / w, (2.0 * p[..., 1] + 1.0 - h) / h], axis=-1)
 
 
-def pixel_grid(image_size: tuple[int, int]) -> np.ndarray:
-    """(h, w, 2) ``pix_n`` of every pixel of an image of ``image_size`` (w, h)."""
+def normalized_pixel_grid(image_size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 2) ``pix_n`` of every pixel of an image of ``image_size`` (w, h)
+    (:func:`tofcal.geometry.pixel_grid`, scaled by :func:`normalized_pixel`)."""
+    from .geometry import pixel_grid
+
     w, h = int(image_size[0]), int(image_size[1])
-    v, u = np.mgrid[0:h, 0:w]
-    return normalized_pixel(np.stack([u, v], axis=-1), (w, h))
+    return normalized_pixel(pixel_grid(w, h), (w, h)).reshape(h, w, 2)
 
 
 def get_model(name: str) -> DepthCorrection:
@@ -408,7 +410,7 @@ class DepthModel:
     def apply(self, z_measured_mm: np.ndarray, *, pix_n: np.ndarray | None = None,
               amplitude: np.ndarray | None = None) -> np.ndarray:
         """Corrected depth (mm) from measured depth (mm), any shape; ``pix_n`` that shape + (2,)
-        (:func:`normalized_pixel` / :func:`pixel_grid`), needed when :attr:`needs_pixel`."""
+        (:func:`normalized_pixel` / :func:`normalized_pixel_grid`), needed when :attr:`needs_pixel`."""
         return self._model.apply(self.params, np.asarray(z_measured_mm, dtype=float), pix_n=pix_n,
                                  amplitude=amplitude)
 
@@ -417,6 +419,21 @@ class DepthModel:
         """The depth the sensor reports for a surface truly at ``z_true_mm`` (as :meth:`apply`)."""
         return self._model.measured_from_true(self.params, np.asarray(z_true_mm, dtype=float), pix_n=pix_n,
                                               amplitude=amplitude)
+
+    def _grid(self, shape: tuple[int, ...]) -> np.ndarray | None:
+        if len(shape) != 2:
+            raise InputError(f"depth model {self.kind}: a depth image must be (h, w), got shape {shape}")
+        return normalized_pixel_grid((shape[1], shape[0])) if self.needs_pixel else None
+
+    def apply_image(self, z_measured_mm: np.ndarray) -> np.ndarray:
+        """Corrected depth (mm) of a whole (h, w) depth image (its pixel grid as ``pix_n``)."""
+        z = np.asarray(z_measured_mm, dtype=float)
+        return self.apply(z, pix_n=self._grid(z.shape))
+
+    def measured_from_true_image(self, z_true_mm: np.ndarray) -> np.ndarray:
+        """The (h, w) depth image the sensor reports for true depths ``z_true_mm`` (h, w)."""
+        z = np.asarray(z_true_mm, dtype=float)
+        return self.measured_from_true(z, pix_n=self._grid(z.shape))
 
     def to_dict(self) -> dict:
         return self._model.to_dict(self.params)

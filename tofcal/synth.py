@@ -32,7 +32,6 @@ from .board import Board
 from .camera import CameraModel
 from .errors import InputError
 from .synth_optics import blur as _blur, vignette as _vignette
-from .depth_model import pixel_grid
 from .rig import DepthModel, Rig
 
 # Reference geometry: the default checkerboard's printed area (10 x 7 squares of 40 mm)
@@ -839,8 +838,7 @@ def tof_image_formation(amp: np.ndarray, amp_depth: np.ndarray, camera: CameraMo
     vig = _vignette(camera.image_size, cfg.tof_vignetting)
     amp, amp_depth = _blur(amp * vig, cfg.tof_blur_px), _blur(amp_depth * vig, cfg.tof_blur_px)
     depth_true = amp_depth / amp
-    depth = depth_model.measured_from_true(
-        depth_true, pix_n=pixel_grid(camera.image_size) if depth_model.needs_pixel else None)
+    depth = depth_model.measured_from_true_image(depth_true)
     if rng is not None:
         amp_n = amp + rng.standard_normal(amp.shape) * np.sqrt(cfg.ir_shot_gain * amp + cfg.ir_read_noise ** 2)
         depth = depth + rng.standard_normal(amp.shape) * cfg.depth_noise_k / np.sqrt(np.clip(amp, 1.0, None))

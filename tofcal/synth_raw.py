@@ -25,7 +25,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .errors import InputError
-from .depth_model import pixel_grid
+from .depth_model import normalized_pixel_grid
 from .rig import DepthModel
 
 
@@ -65,7 +65,7 @@ def render_raw_bands(bands, camera: CameraModel, cfg, spec: RawSpec, rng: np.ran
     from .synth_optics import blur as _blur, vignette as _vignette
 
     w, h = camera.image_size
-    grid = pixel_grid((w, h)) if depth_model.needs_pixel else None
+    grid = normalized_pixel_grid((w, h)) if depth_model.needs_pixel else None
     f = np.asarray(spec.frequencies_mhz, float) * 1e6
     F = len(f)
     amp = np.empty((h, w))

@@ -26,7 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..camera import CameraModel
-from ..depth_model import DepthModel, pixel_grid
+from ..depth_model import DepthModel
 from ..errors import InputError
 from ..projection import model_intrinsics as _intr, model_lens as _lens
 
@@ -214,8 +214,7 @@ def register_depth(calib: dict[str, Any] | Registration, depth_mm: np.ndarray, *
         raise InputError(f"{source}: depth map is {got} px; the calibration's ToF camera {reg.tof!r} is {w}x{h}")
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(d) & (d > 0)
-    d = np.where(valid, reg.depth_model.apply(
-        np.where(valid, d, 0.0), pix_n=pixel_grid((w, h)) if reg.depth_model.needs_pixel else None), np.nan)
+    d = np.where(valid, reg.depth_model.apply_image(np.where(valid, d, 0.0)), np.nan)
     with np.errstate(invalid="ignore"):
         valid &= d > 0
     d[~valid] = np.nan
