@@ -115,6 +115,29 @@ def render_depth(board: Board, tof: CameraModel, R_tof_board, t_tof_board, depth
     return meas.reshape(h, w)
 
 
+def random_pair_problem(seed, depth_kind, model, dm_params, *, pix_range=(50.0, 250.0), V=3, M=8):
+    """(State, Data, Layout, depth pixels (M V, 2)) of a small random pair problem for the
+    Jacobian checks: V board poses of M points each, the colour and ToF observations and the
+    depth samples (pixels uniform in ``pix_range``) drawn from ``seed``, fixed intrinsics and
+    extrinsics, the depth model ``model`` at ``dm_params``."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    R_v = Rotation.from_rotvec(rng.normal(size=(V, 3)) * 0.2).as_matrix()
+    t_v = rng.normal(size=(V, 3)) * 50 + [0, 0, 900]
+    X = np.c_[rng.uniform(0, 300, (M * V, 2)), np.zeros(M * V)]
+    vi = np.repeat(np.arange(V), M)
+    rgb_obs = (X, rng.normal(size=(M * V, 2)) * 100 + 500, vi)
+    tof_obs = (X, rng.normal(size=(M * V, 2)) * 50 + 150, vi)
+    pix = rng.uniform(pix_range[0], pix_range[1], (M * V, 2))
+    st, data, lay = two_camera_problem(
+        np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05], np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
+        Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]), dm_params, R_v, t_v,
+        rgb_obs, tof_obs, (pix, rng.uniform(800, 1000, M * V), vi), depth_kind, model,
+        names=[str(i) for i in range(9)])
+    return st, data, lay, pix
+
+
 def two_camera_problem(rgb, tof, R_e, t_e, dm, R_v, t_v, rgb_obs, tof_obs, depth_obs, depth_kind, model, *,
                        names, ext_free=True, rgb_free=None, tof_free=None, dm_free=None):
     """(State, Data, Layout) of the rig problem (tofcal.solve._rig_problem) for the pair

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereo_sim import jacobian_error, make_ideal, rig_weights, two_camera_problem
+from stereo_sim import jacobian_error, make_ideal, random_pair_problem, rig_weights
 from tofcal.board import Board
 from tofcal.depth_model import get_model, max_abs_error, normalized_pixel
 from tofcal.solve.stereo import calibrate_stereo
@@ -28,26 +28,13 @@ WIGGLE_TRUE = (1.004, -6.0, 4.0, -3.0)
 def test_depth_rows_jacobian_with_pixel_terms(kind, model_name):
     """The solve's analytic Jacobian (depth block: d / d pixel-term parameters included)
     against central differences."""
-    from scipy.spatial.transform import Rotation
-
     from tofcal.solve import _rig_problem as P
 
-    rng = np.random.default_rng(5)
     model = get_model(model_name)
-    V, M = 3, 8
-    R_v = Rotation.from_rotvec(rng.normal(size=(V, 3)) * 0.2).as_matrix()
-    t_v = rng.normal(size=(V, 3)) * 50 + [0, 0, 900]
-    X = np.c_[rng.uniform(0, 300, (M * V, 2)), np.zeros(M * V)]
-    vi = np.repeat(np.arange(V), M)
-    pix = rng.uniform(10, 310, (M * V, 2))
     params = np.array({"scale_offset_pixel": PIXEL_TRUE, "scale_offset_wiggle": WIGGLE_TRUE,
                        "scale_pixel_offset": PIXEL_TRUE, "scale_pixel_offset_wiggle": PIXEL_TRUE + WIGGLE_TRUE[2:]
                        }[model_name])
-    st, data, lay = two_camera_problem(
-        np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05], np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
-        Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]), params, R_v, t_v,
-        (X, rng.normal(size=(M * V, 2)) * 100 + 500, vi), (X, rng.normal(size=(M * V, 2)) * 50 + 150, vi),
-        (pix, rng.uniform(800, 1000, M * V), vi), kind, model, names=[str(i) for i in range(9)])
+    st, data, lay, pix = random_pair_problem(5, kind, model, params, pix_range=(10.0, 310.0))
     data.depth[1].pix_n = normalized_pixel(pix, (320, 240))
     assert isinstance(data.depth[1], P.DepthObs)
     assert jacobian_error(P, st, data, lay, rig_weights({"rgb": 2.0, "tof": 3.0, "depth": 0.5})) < 1e-5

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from stereo_sim import jacobian_error, make_ideal, rig_weights, two_camera_problem
+from stereo_sim import jacobian_error, make_ideal, random_pair_problem, rig_weights
 from tofcal.board import Board
 from tofcal.errors import SolveError
 from tofcal.geometry import rotation_angle_deg
@@ -46,22 +46,8 @@ def ideal20():
 @pytest.mark.parametrize("kind", ["z", "radial"])
 @pytest.mark.parametrize("model_name", ["scale_offset", "scale_offset_quadratic"])
 def test_jacobian_matches_central_differences(kind, model_name):
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(3)
     model = get_model(model_name)
-    V, M = 3, 8
-    R_v = Rotation.from_rotvec(rng.normal(size=(V, 3)) * 0.2).as_matrix()
-    t_v = rng.normal(size=(V, 3)) * 50 + [0, 0, 900]
-    X = np.c_[rng.uniform(0, 300, (M * V, 2)), np.zeros(M * V)]
-    vi = np.repeat(np.arange(V), M)
-    st, data, lay = two_camera_problem(
-        np.r_[1000, 1001, 640, 480, 0.1, -0.2, 1e-3, -2e-3, 0.05], np.r_[250, 251, 160, 120, -0.1, 0.1, 1e-3, 2e-3, -0.02],
-        Rotation.from_rotvec([0.01, -0.02, 0.03]).as_matrix(), np.array([50.0, -3, 2]),
-        np.r_[1.01, 12.0, 0.5][:model.n_params], R_v, t_v,
-        (X, rng.normal(size=(M * V, 2)) * 100 + 500, vi), (X, rng.normal(size=(M * V, 2)) * 50 + 150, vi),
-        (rng.uniform(50, 250, (M * V, 2)), rng.uniform(800, 1000, M * V), vi), kind, model,
-        names=[str(i) for i in range(9)])
+    st, data, lay, _ = random_pair_problem(3, kind, model, np.r_[1.01, 12.0, 0.5][:model.n_params])
     w = rig_weights({"rgb": 2.0, "tof": 3.0, "depth": 0.5})
     assert jacobian_error(P, st, data, lay, w) < 1e-5
 
