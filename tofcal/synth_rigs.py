@@ -305,17 +305,12 @@ def rig_truth_dict(cfg: RigSynthConfig, cameras: dict[str, RigCamera], reference
     views = []
     for i, p in enumerate(poses):
         pts_ref = transform(p.R_ref_board, p.t_ref_board_mm, obj)
-        points = {}
-        for name in p.visible:
-            cam = cameras[name]
-            pts = pts_ref if cam.is_reference_frame else (pts_ref - cam.t_ref_cam_mm) @ cam.R_ref_cam
-            points[name] = project_points(pts, cam.model).tolist()
+        in_cam = {name: pts_ref if cam.is_reference_frame else (pts_ref - cam.t_ref_cam_mm) @ cam.R_ref_cam
+                  for name, cam in cameras.items()}
+        points = {name: project_points(in_cam[name], cameras[name].model).tolist() for name in p.visible}
         extra: dict[str, Any] = {}
         if board.coded:
-            seen = {}
-            for name, cam in cameras.items():
-                pts = pts_ref if cam.is_reference_frame else (pts_ref - cam.t_ref_cam_mm) @ cam.R_ref_cam
-                seen[name] = visible_ids(pts, cam.model).tolist()
+            seen = {name: visible_ids(in_cam[name], cam.model).tolist() for name, cam in cameras.items()}
             extra = {"partial": p.role == "partial", "visible_ids": seen}
         views.append({"view": f"{i:04d}", f"R_{reference}_board": p.R_ref_board.tolist(),
                       f"t_{reference}_board_mm": p.t_ref_board_mm.tolist(), "points_px": points,
