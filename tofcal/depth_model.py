@@ -341,6 +341,17 @@ def normalized_pixel_grid(image_size: tuple[int, int]) -> np.ndarray:
     return normalized_pixel(pixel_grid(w, h), (w, h)).reshape(h, w, 2)
 
 
+#: keys of a results file's ``depth_model`` block that are not parameters of the correction
+DEPTH_MODEL_META_KEYS = frozenset({"kind", "std", "valid_range_mm", "estimated", "period_mm"})
+
+
+def depth_param_names(dm: dict) -> list[str]:
+    """The parameter names of a results file's ``depth_model`` block ``dm``, in its order: the
+    keys with a number, less :data:`DEPTH_MODEL_META_KEYS` (``period_mm`` is a constant)."""
+    return [k for k, v in dm.items() if k not in DEPTH_MODEL_META_KEYS
+            and isinstance(v, (int, float)) and not isinstance(v, bool)]
+
+
 def get_model(name: str) -> DepthCorrection:
     """The registered depth correction model ``name``; InputError lists the known ones."""
     try:

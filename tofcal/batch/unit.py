@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from ..depth_model import depth_param_names
+
 #: test hooks: TOFCAL_BATCH_TEST_HOOK="unit-0003:exit,unit-0004:hang" (tests only)
 HOOK_ENV = "TOFCAL_BATCH_TEST_HOOK"
 
@@ -65,10 +67,8 @@ def unit_metrics(results: dict[str, Any]) -> tuple[dict[str, float | None], dict
         dm = cam.get("depth_model")
         if cam.get("kind") == "tof" and dm and dm.get("estimated", True):
             dstd = dm.get("std") or {}
-            for k, v in dm.items():
-                if k in ("kind", "std", "valid_range_mm", "estimated", "period_mm") or not isinstance(v, (int, float)):
-                    continue
-                m[f"{c}_depth_{_col(k)}"], s[f"{c}_depth_{_col(k)}"] = float(v), dstd.get(k)
+            for k in depth_param_names(dm):
+                m[f"{c}_depth_{_col(k)}"], s[f"{c}_depth_{_col(k)}"] = float(dm[k]), dstd.get(k)
     m["rig_rms_px"] = (rig_errors(results) or {}).get("rms_px")
     return m, s
 

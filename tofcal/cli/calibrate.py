@@ -327,7 +327,9 @@ def _print_stereo_summary(d: dict, *, json_out: bool) -> None:
     t.add_row("t_rgb_tof (mm)", ", ".join(f"{x:.3f}" for x in ext["t_mm"]),
               ", ".join(f"{x:.3f}" for x in ext["std"]["t_mm"]))
     t.add_row("rotation (deg)", f"{summary['rotation_deg']:.4f}", f"{ext['std']['rotation_deg']:.4f}")
-    names = [k for k in dm if k not in ("kind", "std", "valid_range_mm", "estimated", "period_mm")]
+    from ..depth_model import depth_param_names
+
+    names = depth_param_names(dm)
     if dm.get("estimated", True):
         t.add_row(f"depth {dm['kind']}", ", ".join(f"{dm[k]:.6g}" for k in names),
                   ", ".join(f"{dm['std'][k]:.3g}" for k in names) if dm.get("std") else "")

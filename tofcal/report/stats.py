@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from ..depth_model import depth_param_names
+
 
 def error_stats(residuals_px: np.ndarray) -> dict[str, Any]:
     """Statistics of (N, 2) residuals (observed - projected), px."""
@@ -340,8 +342,7 @@ def depth_summary(results: dict[str, Any], camera: str | None = None) -> dict[st
     std = dm.get("std", {}) or {}
     params = []
     names = [n for n in ("scale", "offset_mm") if n in dm]
-    names += [n for n, v in dm.items() if n not in names and n not in ("kind", "std", "valid_range_mm", "estimated", "period_mm")
-              and isinstance(v, (int, float)) and not isinstance(v, bool)]
+    names += [n for n in depth_param_names(dm) if n not in names]
     for n in names:
         params.append({"name": n, "value": float(dm[n]), "se": _f(std.get(n)),
                        "unit": "mm" if n.endswith("_mm") else "mm/m" if n.endswith("_mm_per_m") else ""})
