@@ -465,6 +465,18 @@ class DepthModel:
             f"{n}={v:g}" for n, v in zip(self._model.param_names, self._params)) + ")"
 
 
+def over_the_image(depth_mm: np.ndarray, needs_pixel: bool, *, pixel_steps: int = 9
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(depths, pix_n) to compare corrections over: ``depth_mm`` (N,) as it is with no pixel
+    positions, or, when a correction ``needs_pixel``, every depth at each position of a
+    ``pixel_steps`` square grid spanning the image (-1..1): (N * steps^2,) and (N * steps^2, 2)."""
+    if not needs_pixel:
+        return depth_mm, None
+    g = np.linspace(-1.0, 1.0, pixel_steps)
+    pn = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    return np.repeat(depth_mm, len(pn)), np.tile(pn, (len(depth_mm), 1))
+
+
 def max_abs_error(model: DepthCorrection, params: np.ndarray, true_model: DepthCorrection,
                   true_params: np.ndarray, *, lo_mm: float = 500.0, hi_mm: float = 2500.0,
                   n: int = 201, pixel_steps: int = 9) -> float:
@@ -473,11 +485,6 @@ def max_abs_error(model: DepthCorrection, params: np.ndarray, true_model: DepthC
     pixel positions spanning the image (-1..1)."""
     if hi_mm <= lo_mm:
         raise InputError(f"depth range must be increasing, got {lo_mm}..{hi_mm} mm")
-    m = np.linspace(lo_mm, hi_mm, n)
-    if model.needs_pixel or true_model.needs_pixel:
-        g = np.linspace(-1.0, 1.0, pixel_steps)
-        pn = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
-        m, pn = np.repeat(m, len(pn)), np.tile(pn, (n, 1))
-    else:
-        pn = None
+    m, pn = over_the_image(np.linspace(lo_mm, hi_mm, n), model.needs_pixel or true_model.needs_pixel,
+                           pixel_steps=pixel_steps)
     return float(np.max(np.abs(model.apply(params, m, pix_n=pn) - true_model.apply(true_params, m, pix_n=pn))))

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..geometry import rotation_angle_deg
+from ..depth_model import over_the_image
 from ..rig import DepthModel
 
 
@@ -43,12 +44,7 @@ def depth_model_error_mm(est: dict[str, Any], true: dict[str, Any], *,
     for the measured depths a sensor reports in that range; over a 9 x 9 grid of pixel
     positions spanning the image when either model depends on the pixel position."""
     te, tt = DepthModel.from_dict(est), DepthModel.from_dict(true)
-    z_true = np.linspace(*z_range_mm, 201)
-    pn = None
-    if te.needs_pixel or tt.needs_pixel:
-        g = np.linspace(-1.0, 1.0, 9)
-        pn = np.tile(np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2), (len(z_true), 1))
-        z_true = np.repeat(z_true, 81)
+    z_true, pn = over_the_image(np.linspace(*z_range_mm, 201), te.needs_pixel or tt.needs_pixel)
     z_meas = tt.measured_from_true(z_true, pix_n=pn)
     return float(np.max(np.abs(te.apply(z_meas, pix_n=pn) - z_true)))
 
